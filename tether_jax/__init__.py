@@ -1,0 +1,41 @@
+"""tether_jax: differentiable, batched simulation of a tethered subsatellite retrieved
+to a shuttle under thruster-augmented active control (Banerjee-type thruster laws with
+the paper's nonlinear model A1-A8).  SI units at every public boundary; float64."""
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+from .control import Gain, Gains, ThrustLimit, eq18_gains, fig2_gains, fig4_gains  # noqa: E402
+from .options import ModelOptions  # noqa: E402
+from .params import Params, nd_groups_at_length, paper_params  # noqa: E402
+from .scenarios import SCENARIOS, Scenario, get_scenario  # noqa: E402
+from .simulation import Result, SolverConfig, Status, simulate, summary_to_json  # noqa: E402
+from .system import Control, System, vector_field  # noqa: E402
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Control",
+    "Gain",
+    "Gains",
+    "ModelOptions",
+    "Params",
+    "Result",
+    "SCENARIOS",
+    "Scenario",
+    "SolverConfig",
+    "Status",
+    "System",
+    "ThrustLimit",
+    "eq18_gains",
+    "fig2_gains",
+    "fig4_gains",
+    "get_scenario",
+    "nd_groups_at_length",
+    "paper_params",
+    "simulate",
+    "summary_to_json",
+    "vector_field",
+    "__version__",
+]

@@ -1,0 +1,108 @@
+"""Running extrema over every accepted step, carried in the state at O(1) memory.
+
+The tension at 250 m oscillates with the stiff C2 mode (period ~1e-4 rad): a saved
+grid cannot see its extremes, and saving every step costs O(steps) memory per
+trajectory (prohibitive in a batch).  `MonitoredSolver` wraps any adaptive diffrax
+solver and, after each step, replaces the monitor entries of y1 by
+min/max(monitor(y0), value(y1)).  Their vector field is zero and their error
+estimate is zero, so they neither drive the step size nor perturb FSAL stages.
+"""
+
+from __future__ import annotations
+
+import diffrax
+import jax.numpy as jnp
+
+from .dynamics import end_strains
+from .system import N_STATE, System, length
+
+MONITOR_NAMES = (
+    "min_tension",
+    "min_tension_length",
+    "min_tension_below_3km",
+    "max_abs_alpha_minus_pi",
+    "max_abs_gamma",
+    "max_A_amplitude",
+    "max_B_amplitude",
+)
+N_MONITOR = len(MONITOR_NAMES)
+FLOOR_REGION_M = 3000.0  # the paper's "tension below 3 km" window
+NONE = 1e30  # finite sentinel for "no sample yet" (inf would trip finiteness checks)
+
+
+def _values(sys: System, y):
+    q = y[:8]
+    eps0, eps1 = end_strains(q)
+    tension = sys.params.EA * jnp.minimum(eps0, eps1)
+    L = length(sys.params, y[16])
+    return tension, L, q
+
+
+def monitor_init(sys: System, theta, y):
+    tension, L, q = _values(sys, y)
+    below = jnp.where(L < FLOOR_REGION_M, tension, NONE)
+    return jnp.stack([
+        tension, L, below,
+        jnp.abs(q[0] - jnp.pi), jnp.abs(q[1]),
+        jnp.sqrt(q[2] ** 2 + q[3] ** 2), jnp.sqrt(q[4] ** 2 + q[5] ** 2),
+    ])  # fmt: skip
+
+
+def monitor_update(sys: System, theta, m, y):
+    new = monitor_init(sys, theta, y)
+    lower = new[0] < m[0]
+    return jnp.stack([
+        jnp.minimum(m[0], new[0]),
+        jnp.where(lower, new[1], m[1]),
+        jnp.minimum(m[2], new[2]),
+        jnp.maximum(m[3], new[3]),
+        jnp.maximum(m[4], new[4]),
+        jnp.maximum(m[5], new[5]),
+        jnp.maximum(m[6], new[6]),
+    ])  # fmt: skip
+
+
+class MonitoredSolver(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolver):
+    """Wrap an adaptive solver; update the monitors after each step."""
+
+    solver: diffrax.AbstractSolver
+
+    @property
+    def term_structure(self):
+        return self.solver.term_structure
+
+    @property
+    def interpolation_cls(self):  # pyright: ignore
+        return self.solver.interpolation_cls
+
+    @property
+    def term_compatible_contr_kwargs(self):
+        return self.solver.term_compatible_contr_kwargs
+
+    def order(self, terms):
+        return self.solver.order(terms)
+
+    def error_order(self, terms):
+        return self.solver.error_order(terms)
+
+    def init(self, terms, t0, t1, y0, args):
+        return self.solver.init(terms, t0, t1, y0, args)
+
+    def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
+        y1, y_error, dense_info, solver_state, result = self.solver.step(
+            terms, t0, t1, y0, args, solver_state, made_jump
+        )
+        m1 = monitor_update(args, t1, y0[N_STATE:], y1[:N_STATE])
+        y1 = jnp.concatenate([y1[:N_STATE], m1])
+        if y_error is not None:
+            y_error = y_error.at[N_STATE:].set(0.0)
+        return y1, y_error, dense_info, solver_state, result
+
+    def func(self, terms, t0, y0, args):
+        return self.solver.func(terms, t0, y0, args)
+
+
+def state_norm(x):
+    """RMS norm over the physical state only (monitors carry no error)."""
+    x = x[:N_STATE]
+    return jnp.sqrt(jnp.mean(x**2))

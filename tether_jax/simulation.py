@@ -1,0 +1,248 @@
+"""Integrate a retrieval with diffrax: events, status codes, histories and summaries."""
+
+from __future__ import annotations
+
+import enum
+from typing import Any
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+from .dynamics import end_strains
+from .monitor import MONITOR_NAMES, N_MONITOR, NONE, MonitoredSolver, monitor_init, state_norm
+from .params import Params
+from .scenarios import Scenario
+from .system import ETA, IMPULSE, N_STATE, QD, TIME, System, initial_state, outputs, vector_field
+
+
+class Status(enum.IntEnum):
+    """Per-trajectory outcome (an integer array inside jit; never raises)."""
+
+    REACHED_FINAL_LENGTH = 0
+    SLACK = 1
+    SOLVER_FAILURE = 2  # max_steps reached, step size collapsed, non-finite state
+    INCOMPLETE = 3  # t1 reached before either event
+
+
+def slack_measure(y, options):
+    """> 0 while taut; the slack event fires at its zero crossing."""
+    q = y[:8]
+    if options.slack_criterion == "linear":
+        return jnp.minimum(q[6], q[6] + 3.0 * q[7])
+    eps0, eps1 = end_strains(q)
+    return jnp.minimum(eps0, eps1)
+
+
+class SolverConfig(eqx.Module):
+    """Integrator choice.  Defaults chosen from benchmarks/solvers.py (see docs/performance.md)."""
+
+    solver: Any = diffrax.Dopri8()
+    rtol: float = 1e-8
+    atol: float = 1e-10
+    max_steps: int = eqx.field(static=True, default=400_000)
+    n_save: int = eqx.field(static=True, default=2001)
+    t1_factor: float = 1.3  # integrate to t1 = factor * nominal retrieval angle
+
+    def __check_init__(self):
+        for name in ("rtol", "atol"):
+            v = getattr(self, name)
+            if not hasattr(v, "aval") and not (float(v) > 0):
+                raise ValueError(f"SolverConfig.{name} must be > 0, got {v!r}")
+        if self.max_steps < 1:
+            raise ValueError("SolverConfig.max_steps must be >= 1")
+        if self.n_save < 2:
+            raise ValueError("SolverConfig.n_save must be >= 2")
+
+
+class Result(eqx.Module):
+    """Outcome of one retrieval (or a batch, with a leading axis on every leaf).
+
+    `history` holds arrays on a uniform theta grid (rows after the end are NaN):
+    theta [rad], t [s], L [m], alpha_minus_pi, gamma [rad], A1..C2 [-],
+    T_alpha, T_gamma, T_c [N], tension_shuttle, tension_subsatellite [N].
+    `summary` holds scalars (SI); `status` a `Status` code; `final_state` y at the end.
+    """
+
+    status: jax.Array
+    summary: dict
+    history: dict
+    final_state: jax.Array
+    stats: dict
+
+
+def _events(options, eta_final):
+    def reached(t, y, args, **kw):
+        return y[ETA] - eta_final
+
+    def slack(t, y, args, **kw):
+        return slack_measure(y[:N_STATE], options)
+
+    return diffrax.Event(
+        cond_fn=(reached, slack),
+        root_finder=optx.Newton(rtol=1e-10, atol=1e-12),
+    )
+
+
+def _history(sys: System, ts, ys):
+    def one(theta, y):
+        o = outputs(sys, theta, y)
+        q = y[:8]
+        h = {
+            "theta": theta,
+            "t": y[TIME],
+            "L": o["L"],
+            "alpha_minus_pi": q[0] - jnp.pi,
+            "gamma": q[1],
+        }
+        for i, n in enumerate(("A1", "A2", "B1", "B2", "C1", "C2")):
+            h[n] = q[2 + i]
+        for n in ("T_alpha", "T_gamma", "T_c", "tension_shuttle", "tension_subsatellite"):
+            h[n] = o[n]
+        return h
+
+    valid = jnp.isfinite(ts)
+    ys_safe = jnp.where(valid[:, None], ys, ys[0])
+    ts_safe = jnp.where(valid, ts, 0.0)
+    h = jax.vmap(one)(ts_safe, ys_safe)
+    return {k: jnp.where(valid, v, jnp.nan) for k, v in h.items()}
+
+
+def _solve(params: Params, scenario: Scenario, cfg: SolverConfig):
+    """Pure solve: (status, summary, history, final_state, stats).  vmap/grad-safe."""
+    sys = System(params, scenario.control, scenario.schedule, scenario.options)
+    y0 = initial_state(scenario.q0, scenario.qd0)
+    y0 = jnp.concatenate([y0, monitor_init(sys, 0.0, y0)])
+    t1 = cfg.t1_factor * scenario.schedule.nominal_theta(params)
+    ts = jnp.linspace(0.0, t1, cfg.n_save)
+    term = diffrax.ODETerm(_augmented_field)
+    solver = MonitoredSolver(cfg.solver)
+    sol = diffrax.diffeqsolve(
+        term,
+        solver,
+        t0=0.0,
+        t1=t1,
+        dt0=1e-3,
+        y0=y0,
+        args=sys,
+        saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)]),
+        stepsize_controller=diffrax.PIDController(rtol=cfg.rtol, atol=cfg.atol, norm=state_norm),
+        event=_events(scenario.options, params.eta_final),
+        max_steps=cfg.max_steps,
+        throw=False,
+    )
+    ok = diffrax.is_okay(sol.result)
+    ev_reached, ev_slack = sol.event_mask if sol.event_mask is not None else (False, False)
+    status = jnp.where(
+        ~ok,
+        Status.SOLVER_FAILURE,
+        jnp.where(ev_slack, Status.SLACK, jnp.where(ev_reached, Status.REACHED_FINAL_LENGTH,
+                                                     Status.INCOMPLETE)),
+    )  # fmt: skip
+    (ts_grid, ts_end), (ys_grid, ys_end) = sol.ts, sol.ys
+    y_end, theta_end = ys_end[-1], ts_end[-1]
+    finite = jnp.all(jnp.isfinite(y_end))
+    status = jnp.where(finite, status, Status.SOLVER_FAILURE).astype(jnp.int32)
+    hist = _history(sys, ts_grid, ys_grid[:, :N_STATE])
+    summary = _summary(sys, theta_end, y_end, status)
+    stats = {
+        "num_steps": sol.stats["num_steps"],
+        "num_accepted_steps": sol.stats["num_accepted_steps"],
+        "num_rejected_steps": sol.stats["num_rejected_steps"],
+    }
+    return status, summary, hist, y_end[:N_STATE], stats
+
+
+def _augmented_field(theta, y, sys):
+    dy = vector_field(theta, y[:N_STATE], sys)
+    return jnp.concatenate([dy, jnp.zeros((N_MONITOR,), dy.dtype)])
+
+
+def _summary(sys: System, theta_end, y_end, status):
+    m = dict(zip(MONITOR_NAMES, y_end[N_STATE:]))
+    impulse = y_end[IMPULSE]
+    o = outputs(sys, theta_end, y_end[:N_STATE])
+    slack = status == Status.SLACK
+    return {
+        "retrieval_time_s": y_end[TIME],
+        "retrieval_angle_rad": theta_end,
+        "orbits": theta_end / (2 * jnp.pi),
+        "final_length_m": o["L"],
+        "impulse_alpha_Ns": impulse[0],
+        "impulse_gamma_Ns": impulse[1],
+        "impulse_c_Ns": impulse[2],
+        "impulse_total_Ns": jnp.sum(impulse),
+        "min_tension_N": m["min_tension"],
+        "min_tension_length_m": m["min_tension_length"],
+        "min_tension_below_3km_N": jnp.where(
+            m["min_tension_below_3km"] < 0.1 * NONE, m["min_tension_below_3km"], jnp.nan
+        ),
+        "slack_length_m": jnp.where(slack, o["L"], jnp.nan),
+        "max_abs_alpha_minus_pi_rad": m["max_abs_alpha_minus_pi"],
+        "max_abs_gamma_rad": m["max_abs_gamma"],
+        "max_A_amplitude": m["max_A_amplitude"],
+        "max_B_amplitude": m["max_B_amplitude"],
+        "final_abs_alpha_minus_pi_rad": jnp.abs(y_end[0] - jnp.pi),
+        "final_abs_gamma_rad": jnp.abs(y_end[1]),
+        "final_rate_norm": jnp.sqrt(jnp.sum(y_end[QD] ** 2)),
+    }
+
+
+_solve_jit = eqx.filter_jit(_solve)
+
+
+def simulate(params: Params, scenario: Scenario, *, config: SolverConfig | None = None,
+             **overrides) -> Result:  # fmt: skip
+    """Simulate one retrieval.
+
+    Args:
+        params: physical parameters (SI), e.g. `tether_jax.paper_params()`.
+        scenario: a `Scenario` (e.g. `tether_jax.scenarios.fig2()`).
+        config: a `SolverConfig`; keyword overrides (solver=, rtol=, atol=,
+            max_steps=, n_save=) replace its fields.
+    Returns:
+        `Result` with status, summary (SI scalars), history and solver statistics.
+        The solve never raises inside jit: failures are reported in `status`.
+    """
+    if not isinstance(params, Params):
+        raise TypeError(f"params must be a tether_jax.Params, got {type(params).__name__}")
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario must be a tether_jax.Scenario, got {type(scenario).__name__}")
+    cfg = config or SolverConfig()
+    if overrides:
+        unknown = set(overrides) - set(SolverConfig.__dataclass_fields__)
+        if unknown:
+            raise TypeError(f"unknown solver option(s): {', '.join(sorted(unknown))}")
+        cfg = SolverConfig(**{**{f: getattr(cfg, f) for f in cfg.__dataclass_fields__},
+                              **overrides})  # fmt: skip
+    status, summary, hist, y_end, stats = _solve_jit(params, scenario, cfg)
+    return Result(status=status, summary=summary, history=hist, final_state=y_end, stats=stats)
+
+
+def summary_to_json(result: Result) -> dict:
+    """The summary of a single (unbatched) result as plain JSON-ready values (SI)."""
+    s = {k: float(np.asarray(v)) for k, v in result.summary.items()}
+    nan_to_none = lambda x: None if not np.isfinite(x) else x  # noqa: E731
+    status = Status(int(np.asarray(result.status)))
+    return {
+        "status": status.name.lower(),
+        "retrieval_time_s": s["retrieval_time_s"],
+        "orbits": s["orbits"],
+        "impulse_Ns": {
+            "alpha": s["impulse_alpha_Ns"],
+            "gamma": s["impulse_gamma_Ns"],
+            "c": s["impulse_c_Ns"],
+            "total": s["impulse_total_Ns"],
+        },
+        "min_tension_N": s["min_tension_N"],
+        "min_tension_length_m": s["min_tension_length_m"],
+        "min_tension_below_3km_N": nan_to_none(s["min_tension_below_3km_N"]),
+        "slack_length_m": nan_to_none(s["slack_length_m"]),
+        "max_abs_alpha_minus_pi_deg": float(np.degrees(s["max_abs_alpha_minus_pi_rad"])),
+        "max_abs_gamma_deg": float(np.degrees(s["max_abs_gamma_rad"])),
+        "final_length_m": s["final_length_m"],
+        "steps": int(np.asarray(result.stats["num_steps"])),
+    }
