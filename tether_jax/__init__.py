@@ -6,11 +6,20 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
+from . import scenarios, schedules  # noqa: E402, F401
 from .control import Gain, Gains, ThrustLimit, eq18_gains, fig2_gains, fig4_gains  # noqa: E402
 from .options import ModelOptions  # noqa: E402
 from .params import Params, nd_groups_at_length, paper_params  # noqa: E402
 from .scenarios import SCENARIOS, Scenario, get_scenario  # noqa: E402
-from .simulation import Result, SolverConfig, Status, simulate, summary_to_json  # noqa: E402
+from .simulation import (  # noqa: E402
+    Result,
+    SolverConfig,
+    Status,
+    simulate,
+    simulate_batch,
+    stack,
+    summary_to_json,
+)
 from .system import Control, System, vector_field  # noqa: E402
 
 __version__ = "0.1.0"
@@ -35,6 +44,8 @@ __all__ = [
     "nd_groups_at_length",
     "paper_params",
     "simulate",
+    "simulate_batch",
+    "stack",
     "summary_to_json",
     "vector_field",
     "__version__",

@@ -4,7 +4,10 @@ The tension at 250 m oscillates with the stiff C2 mode (period ~1e-4 rad): a sav
 grid cannot see its extremes, and saving every step costs O(steps) memory per
 trajectory (prohibitive in a batch).  `MonitoredSolver` wraps any adaptive diffrax
 solver and, after each step, replaces the monitor entries of y1 by
-min/max(monitor(y0), value(y1)).  Their vector field is zero and their error
+min/max(monitor(y0), value(y)) over y at the step end and at three interior
+points of the solver's dense output (the interpolant of Dopri5/8 and Tsit5 is of
+high order, so this resolves an oscillation whose period spans a few steps to about
+1 %).  Their vector field is zero and their error
 estimate is zero, so they neither drive the step size nor perturb FSAL stages.
 """
 
@@ -27,6 +30,7 @@ MONITOR_NAMES = (
 )
 N_MONITOR = len(MONITOR_NAMES)
 FLOOR_REGION_M = 3000.0  # the paper's "tension below 3 km" window
+SUBSAMPLES = (0.25, 0.5, 0.75)  # dense-output samples per step, besides its end
 NONE = 1e30  # finite sentinel for "no sample yet" (inf would trip finiteness checks)
 
 
@@ -92,7 +96,12 @@ class MonitoredSolver(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSol
         y1, y_error, dense_info, solver_state, result = self.solver.step(
             terms, t0, t1, y0, args, solver_state, made_jump
         )
-        m1 = monitor_update(args, t1, y0[N_STATE:], y1[:N_STATE])
+        m1 = y0[N_STATE:]
+        interp = self.solver.interpolation_cls(t0=t0, t1=t1, **dense_info)
+        for frac in SUBSAMPLES:  # dense output inside the step, then the step end
+            y_mid = interp.evaluate(t0 + frac * (t1 - t0))[:N_STATE]
+            m1 = monitor_update(args, t1, m1, y_mid)
+        m1 = monitor_update(args, t1, m1, y1[:N_STATE])
         y1 = jnp.concatenate([y1[:N_STATE], m1])
         if y_error is not None:
             y_error = y_error.at[N_STATE:].set(0.0)

@@ -46,6 +46,7 @@ class SolverConfig(eqx.Module):
     max_steps: int = eqx.field(static=True, default=400_000)
     n_save: int = eqx.field(static=True, default=2001)
     t1_factor: float = 1.3  # integrate to t1 = factor * nominal retrieval angle
+    progress: bool = eqx.field(static=True, default=False)  # tqdm bar over theta
 
     def __check_init__(self):
         for name in ("rtol", "atol"):
@@ -133,6 +134,7 @@ def _solve(params: Params, scenario: Scenario, cfg: SolverConfig):
         event=_events(scenario.options, params.eta_final),
         max_steps=cfg.max_steps,
         throw=False,
+        progress_meter=diffrax.TqdmProgressMeter() if cfg.progress else diffrax.NoProgressMeter(),
     )
     ok = diffrax.is_okay(sol.result)
     ev_reached, ev_slack = sol.event_mask if sol.event_mask is not None else (False, False)
@@ -162,7 +164,7 @@ def _augmented_field(theta, y, sys):
 
 
 def _summary(sys: System, theta_end, y_end, status):
-    m = dict(zip(MONITOR_NAMES, y_end[N_STATE:]))
+    m = dict(zip(MONITOR_NAMES, y_end[N_STATE:], strict=True))
     impulse = y_end[IMPULSE]
     o = outputs(sys, theta_end, y_end[:N_STATE])
     slack = status == Status.SLACK
@@ -211,6 +213,42 @@ def simulate(params: Params, scenario: Scenario, *, config: SolverConfig | None 
         raise TypeError(f"params must be a tether_jax.Params, got {type(params).__name__}")
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be a tether_jax.Scenario, got {type(scenario).__name__}")
+    cfg = _config(config, overrides)
+    status, summary, hist, y_end, stats = _solve_jit(params, scenario, cfg)
+    return Result(status=status, summary=summary, history=hist, final_state=y_end, stats=stats)
+
+
+def stack(trees):
+    """Stack a list of equal-structure pytrees (Params, Scenario, ...) along a new axis 0."""
+    return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
+
+
+def simulate_batch(params: Params, scenario: Scenario, *, batch_params: bool = True,
+                   batch_scenario: bool = False, config: SolverConfig | None = None,
+                   **overrides) -> Result:  # fmt: skip
+    """`simulate` under `jax.vmap`: every array leaf of the batched pytree(s) carries a
+    leading batch axis (build them with `stack`).  Each member gets its own status;
+    a failing member never raises or spoils the others (adaptive steps run in lockstep,
+    so the batch costs about N x the slowest member)."""
+    cfg = _config(config, overrides)
+    p_axis = 0 if batch_params else None
+    s_axis = 0 if batch_scenario else None
+    fn = _batched(p_axis, s_axis)
+    status, summary, hist, y_end, stats = fn(params, scenario, cfg)
+    return Result(status=status, summary=summary, history=hist, final_state=y_end, stats=stats)
+
+
+def _batched(p_axis, s_axis):
+    key = (p_axis, s_axis)
+    if key not in _BATCHED:
+        _BATCHED[key] = eqx.filter_jit(eqx.filter_vmap(_solve, in_axes=(p_axis, s_axis, None)))
+    return _BATCHED[key]
+
+
+_BATCHED: dict = {}
+
+
+def _config(config, overrides) -> SolverConfig:
     cfg = config or SolverConfig()
     if overrides:
         unknown = set(overrides) - set(SolverConfig.__dataclass_fields__)
@@ -218,14 +256,16 @@ def simulate(params: Params, scenario: Scenario, *, config: SolverConfig | None 
             raise TypeError(f"unknown solver option(s): {', '.join(sorted(unknown))}")
         cfg = SolverConfig(**{**{f: getattr(cfg, f) for f in cfg.__dataclass_fields__},
                               **overrides})  # fmt: skip
-    status, summary, hist, y_end, stats = _solve_jit(params, scenario, cfg)
-    return Result(status=status, summary=summary, history=hist, final_state=y_end, stats=stats)
+    return cfg
 
 
 def summary_to_json(result: Result) -> dict:
-    """The summary of a single (unbatched) result as plain JSON-ready values (SI)."""
-    s = {k: float(np.asarray(v)) for k, v in result.summary.items()}
-    nan_to_none = lambda x: None if not np.isfinite(x) else x  # noqa: E731
+    """The summary of a single (unbatched) result as plain JSON-ready values (SI; angles
+    in degrees where the key says so).  Non-finite values (e.g. after a solver failure,
+    or no sample below 3 km) become None (JSON null)."""
+    nan_to_none = lambda x: x if np.isfinite(x) else None  # noqa: E731
+    s = {k: nan_to_none(float(np.asarray(v))) for k, v in result.summary.items()}
+    deg = lambda x: None if x is None else float(np.degrees(x))  # noqa: E731
     status = Status(int(np.asarray(result.status)))
     return {
         "status": status.name.lower(),
@@ -239,10 +279,10 @@ def summary_to_json(result: Result) -> dict:
         },
         "min_tension_N": s["min_tension_N"],
         "min_tension_length_m": s["min_tension_length_m"],
-        "min_tension_below_3km_N": nan_to_none(s["min_tension_below_3km_N"]),
-        "slack_length_m": nan_to_none(s["slack_length_m"]),
-        "max_abs_alpha_minus_pi_deg": float(np.degrees(s["max_abs_alpha_minus_pi_rad"])),
-        "max_abs_gamma_deg": float(np.degrees(s["max_abs_gamma_rad"])),
+        "min_tension_below_3km_N": s["min_tension_below_3km_N"],
+        "slack_length_m": s["slack_length_m"],
+        "max_abs_alpha_minus_pi_deg": deg(s["max_abs_alpha_minus_pi_rad"]),
+        "max_abs_gamma_deg": deg(s["max_abs_gamma_rad"]),
         "final_length_m": s["final_length_m"],
         "steps": int(np.asarray(result.stats["num_steps"])),
     }
