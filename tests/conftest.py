@@ -11,9 +11,10 @@ import tether_jax as tj
 
 jax.config.update("jax_numpy_rank_promotion", "raise")
 
-# Tolerances used by every full-retrieval test (see benchmarks/results/solvers_fig2.json
-# for their accuracy against a tight reference).
-FULL_RUN = dict(rtol=1e-6, atol=1e-8)
+# Full-retrieval tests use the package defaults (SolverConfig()), the same settings as
+# `tether-jax reproduce`, so the committed report can be checked against them; their
+# accuracy against a tight reference is in benchmarks/results/solvers_fig2.json.
+FULL_RUN = {}
 
 
 @pytest.fixture(scope="session")
@@ -30,3 +31,21 @@ def fig2_result(paper):
 @pytest.fixture(scope="session")
 def fig2_summary(fig2_result):
     return tj.summary_to_json(fig2_result)
+
+
+@pytest.fixture(scope="session")
+def fig3_result(paper):
+    """Fig. 3: mixed strategy without transverse feedback; stops at C1 = 0 (~7 s)."""
+    return tj.simulate(paper, tj.get_scenario("fig3"), **FULL_RUN)
+
+
+@pytest.fixture(scope="session")
+def fig4_result(paper):
+    """Fig. 4: mixed strategy with transverse feedback (~12 s)."""
+    return tj.simulate(paper, tj.get_scenario("fig4"), **FULL_RUN)
+
+
+@pytest.fixture(scope="session")
+def eq18_result(paper):
+    """Thrusters alone with Eq. 18 from the start (~20 s)."""
+    return tj.simulate(paper, tj.get_scenario("fig2-eq18"), **FULL_RUN)

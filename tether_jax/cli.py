@@ -197,6 +197,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("reproduce", help="run every paper scenario and write the report")
     r.add_argument("--report", default="docs/reproduction.md", help="report path")
+    r.add_argument("--readme", default="README.md",
+                   help="README whose generated table block to refresh (if present)")  # fmt: skip
     solver_opts(r)
     r.set_defaults(func=cmd_reproduce, out="docs/figures")
     return p

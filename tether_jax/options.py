@@ -26,7 +26,9 @@ class ModelOptions(eqx.Module):
         a2_gravity_elastic: delta_G of the A2 reconstruction (0 follows the pattern of
             the printed A1, which omits gravity x elastic products).
         slack_criterion: "end_strain" (min of the two end strains including the
-            transverse part) or "linear" (min(C1, C1 + 3 C2), the paper's Fig. 3 stop).
+            transverse part; default), "c1" (C1 <= 0, the paper's literal Fig. 3 stop:
+            "C1 becomes zero"), or "linear" (min(C1, C1 + 3 C2) <= 0, the linear part
+            of the strain only).
         tether_drag: include aerodynamic drag on the tether (off in the paper).
     """
 
@@ -44,8 +46,10 @@ class ModelOptions(eqx.Module):
             raise ValueError("ModelOptions.a4_a6_eta_coefficient must be 3 or 4")
         if self.a8_length_constant not in (0.25, 0.5):
             raise ValueError("ModelOptions.a8_length_constant must be 0.25 or 0.5")
-        if self.slack_criterion not in ("end_strain", "linear"):
-            raise ValueError("ModelOptions.slack_criterion must be 'end_strain' or 'linear'")
+        if self.slack_criterion not in ("end_strain", "c1", "linear"):
+            raise ValueError(
+                "ModelOptions.slack_criterion must be 'end_strain', 'c1' or 'linear'"
+            )
 
     @classmethod
     def printed(cls, **overrides) -> ModelOptions:

@@ -7,6 +7,7 @@ each difference live here as data; our numbers come from the simulations.
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 
 # The paper's statements, per scenario: (key, label, paper value as text, numeric or None)
@@ -18,6 +19,28 @@ PAPER = {
         ("max_abs_alpha_minus_pi_deg", "peak |alpha - pi| [deg]", "15 (initial)", 15.0),
         ("max_abs_gamma_deg", "peak |gamma| [deg]", "1 (initial)", 1.0),
         ("slack_length_m", "slack length [m]", "none", None),
+    ],
+    "fig3": [
+        ("slack_length_m", "slack (C1 = 0) at L [m]", "approx. 6,000", 6000.0),
+        ("max_abs_alpha_minus_pi_deg", "peak |alpha - pi| [deg]", "decays (Fig. 3a)", None),
+        ("max_abs_gamma_deg", "peak |gamma| [deg]", "decays (Fig. 3a)", None),
+        ("impulse_total_Ns", "impulse until the stop [N s]", "not stated", None),
+    ],
+    "fig4": [
+        ("orbits", "retrieval [orbits]", "a little less than 1.5", 1.5),
+        ("retrieval_time_h", "retrieval time [h]", "about 2", 2.0),
+        ("impulse_total_Ns", "total impulse [N s]", "around 10,000", 10_000.0),
+        ("min_tension_below_3km_N", "tension floor below 3 km [N]", "finite (Fig. 4e)", None),
+        ("max_abs_alpha_minus_pi_deg", "peak |alpha - pi| [deg]", "goes to zero", None),
+        ("max_abs_gamma_deg", "peak |gamma| [deg]", "goes to zero", None),
+        ("slack_length_m", "slack length [m]", "none", None),
+    ],
+    "fig2-eq18": [
+        ("retrieval_time_h", "retrieval time [h]", "as Fig. 2", 4.2),
+        ("impulse_total_Ns", "total impulse [N s]", "not stated", None),
+        ("max_abs_alpha_minus_pi_deg", "peak |alpha - pi| [deg]", "stable (like Fig. 3a)", None),
+        ("min_tension_below_3km_N", "tension floor below 3 km [N]", "not stated", None),
+        ("slack_length_m", "slack length [m]", "'may not be a problem'", None),
     ],
 }
 
@@ -40,10 +63,41 @@ NOTES = {
 }
 
 
+NOTES.update(
+    {
+        ("fig3", "slack_length_m"): (
+            "The paper stops 'when L is about 6 km, C1 becomes zero, which shows that the "
+            "tether is slack somewhere along its length'; this scenario uses that criterion "
+            "(`slack_criterion='c1'`). With the default end-strain criterion (either end "
+            "strain, bowing included, reaching zero) the same run goes on to {fig3_end_strain} "
+            "m, because the growing transverse bow adds strain at the ends; with "
+            "min(C1, C1 + 3 C2) it stops at {fig3_linear} m, where the subsatellite-end linear "
+            "strain vanishes first. The criterion, not the dynamics, sets the printed number."
+        ),
+        ("fig4", "orbits"): (
+            "Phase count (notes sec. 6): ln 5/|c| + ln 2/|c| + uniform 10 km -> 250 m gives "
+            "1.45 orbits; the Eq.-17 modulation above 20 km and the ramp that makes eta' "
+            "continuous at L1 (docs/model.md) change it by a few per cent."
+        ),
+        ("fig4", "retrieval_time_h"): (
+            "1.5 orbits of 95.2 min is 2.38 h; the paper's 'about 2 h' is loose. Our time is "
+            "consistent with its 'a little less than 1.5 orbits'."
+        ),
+        ("fig4", "impulse_total_Ns"): (
+            "Quasi-static estimate (notes sec. 6): 3.7 kN s (exponential 20 -> 10 km) + 3.6 kN s "
+            "(constant-rate phase, T_alpha = 2 m_s w |L'|) + 0.6 kN s (floor) = 8 kN s, plus the "
+            "transients at the switch-on at 20 km."
+        ),
+    }
+)
+
+
 def _ours(summary: dict) -> dict:
     imp = summary["impulse_Ns"]
     return {
-        "retrieval_time_h": summary["retrieval_time_s"] / 3600.0,
+        "retrieval_time_h": summary["retrieval_time_s"] / 3600.0
+        if summary["retrieval_time_s"] is not None
+        else None,
         "orbits": summary["orbits"],
         "impulse_total_Ns": imp["total"],
         "min_tension_below_3km_N": summary["min_tension_below_3km_N"],
@@ -51,6 +105,27 @@ def _ours(summary: dict) -> dict:
         "max_abs_gamma_deg": summary["max_abs_gamma_deg"],
         "slack_length_m": summary["slack_length_m"],
     }
+
+
+def _extras(args) -> dict:
+    """Side runs quoted in the notes (Fig. 3 under the other slack criteria)."""
+    from .options import ModelOptions
+    from .params import paper_params
+    from .scenarios import get_scenario
+    from .simulation import simulate, summary_to_json
+
+    cfg = _config_from(args)
+    out = {}
+    for key, crit in (("fig3_end_strain", "end_strain"), ("fig3_linear", "linear")):
+        sc = get_scenario("fig3", options=ModelOptions(slack_criterion=crit))
+        out[key] = summary_to_json(simulate(paper_params(), sc, config=cfg))["slack_length_m"]
+    return out
+
+
+def _config_from(args):
+    from .cli import _solver_config
+
+    return _solver_config(args)
 
 
 def _fmt(v) -> str:
@@ -64,7 +139,7 @@ def _fmt(v) -> str:
     return f"{v:.3g}"
 
 
-def render(summaries: dict, figures: dict) -> str:
+def render(summaries: dict, figures: dict, extras: dict | None = None) -> str:
     """Markdown report from {scenario: summary_json}."""
     lines = [
         "# Reproduction of the paper's retrievals",
@@ -80,13 +155,15 @@ def render(summaries: dict, figures: dict) -> str:
             continue
         s = summaries[name]
         ours = _ours(s)
-        lines += [f"## {name}", "", f"Status: `{s['status']}`. Figure: `{figures.get(name, '')}`.",
-                  "", "| quantity | paper | ours | note |", "|---|---|---|---|"]  # fmt: skip
+        lines += [f"## {name}", "", f"Status: `{s['status']}`.", "",
+                  f"![{name}]({figures.get(name, '')})", "",
+                  "| quantity | paper | ours | note |", "|---|---|---|---|"]  # fmt: skip
         notes = []
         for key, label, paper_text, _ in rows:
             note = ""
             if (name, key) in NOTES:
-                notes.append(NOTES[(name, key)])
+                fill = {k: _fmt(v) for k, v in (extras or {}).items()}
+                notes.append(NOTES[(name, key)].format(**fill))
                 note = f"[{len(notes)}]"
             lines.append(f"| {label} | {paper_text} | {_fmt(ours[key])} | {note} |")
         imp = s["impulse_Ns"]
@@ -109,11 +186,40 @@ def reproduce(args) -> int:
         print(f"== {name}", flush=True)
         summary, out = _run_scenario(name, args)
         summaries[name] = summary
-        figures[name] = str(out / f"{name}.png")
+        figures[name] = os.path.relpath(out / f"{name}.png", Path(args.report).parent)
         print(_format_summary(summary), flush=True)
-    text = render(summaries, figures)
+    extras = _extras(args)
+    text = render(summaries, figures, extras)
     path = Path(args.report)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(text)
     print(f"wrote {path}")
+    readme = Path(args.readme) if getattr(args, "readme", None) else None
+    if readme is not None and readme.exists():
+        update_readme(readme, summaries)
+        print(f"updated {readme}")
     return 0
+
+
+README_START, README_END = "<!-- reproduction:start -->", "<!-- reproduction:end -->"
+
+
+def readme_table(summaries: dict) -> str:
+    """The compact paper-vs-ours table quoted in the README (generated)."""
+    rows = ["| scenario | quantity | paper | ours |", "|---|---|---|---|"]
+    for name, items in PAPER.items():
+        if name not in summaries:
+            continue
+        ours = _ours(summaries[name])
+        for key, label, paper_text, _ in items[:3]:
+            rows.append(f"| {name} | {label} | {paper_text} | {_fmt(ours[key])} |")
+    return "\n".join(rows)
+
+
+def update_readme(path: Path, summaries: dict) -> None:
+    text = path.read_text()
+    if README_START not in text or README_END not in text:
+        return
+    head, rest = text.split(README_START, 1)
+    _, tail = rest.split(README_END, 1)
+    path.write_text(f"{head}{README_START}\n{readme_table(summaries)}\n{README_END}{tail}")

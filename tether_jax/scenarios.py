@@ -9,9 +9,9 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from .control import fig2_gains
+from .control import eq18_gains, fig2_gains, fig4_gains
 from .options import ModelOptions
-from .schedules import Exponential
+from .schedules import Exponential, LengthRateLaw, Mixed
 from .system import Control
 
 DEG = math.pi / 180.0
@@ -59,7 +59,54 @@ def fig2(options: ModelOptions | None = None, c_tilde: float = -0.36) -> Scenari
     )
 
 
-SCENARIOS = {"fig2": fig2}
+# Mixed-strategy section: "The initial conditions are also identical except that
+# C2 = -0.25e-3" (the fixed-length equilibrium, docs/model.md).
+MIXED_Q0 = FIG2_Q0[:7] + (-0.25e-3,)
+
+
+def _mixed(name, gains, options, c_tilde, L1, L2):
+    schedule = Mixed(
+        law=LengthRateLaw(c_tilde=c_tilde, K_B1=5e3 / c_tilde, B1_initial=MIXED_Q0[4]),
+        L1=L1,
+        L2=L2,
+    )
+    return Scenario(
+        name=name,
+        q0=jnp.asarray(MIXED_Q0),
+        qd0=jnp.zeros(8),
+        schedule=schedule,
+        control=Control(gains=gains, L_on=L1),  # thrusters only below L1
+        options=options or ModelOptions(),
+    )
+
+
+def fig3(options: ModelOptions | None = None, c_tilde: float = -0.36, L1: float = 20e3,
+         L2: float = 10e3) -> Scenario:  # fmt: skip
+    """Fig. 3: mixed strategy, Eq. 17 above L1 = 20 km, then thrusters with Eq. 18
+    (no transverse-vibration feedback).  The paper stops "when L is about 6 km, C1
+    becomes zero": by default this scenario uses that criterion (slack_criterion="c1");
+    docs/reproduction.md also reports the end-strain criterion."""
+    options = options or ModelOptions(slack_criterion="c1")
+    return _mixed("fig3", eq18_gains(), options, c_tilde, L1, L2)
+
+
+def fig4(options: ModelOptions | None = None, c_tilde: float = -0.36, L1: float = 20e3,
+         L2: float = 10e3) -> Scenario:  # fmt: skip
+    """Fig. 4: mixed strategy with Eqs. 13/15/16 below L1 (transverse feedback),
+    uniform retrieval below L2 = 10 km."""
+    return _mixed("fig4", fig4_gains(), options, c_tilde, L1, L2)
+
+
+def fig2_eq18(options: ModelOptions | None = None, c_tilde: float = -0.36) -> Scenario:
+    """Thrusters alone with Eq. 18 from the start (paper, after Fig. 3: 'the rotations
+    will be stable ... no vibration measurement is then needed'); Fig. 2's initial state
+    and exponential retrieval."""
+    sc = fig2(options, c_tilde)
+    return Scenario(name="fig2-eq18", q0=sc.q0, qd0=sc.qd0, schedule=sc.schedule,
+                    control=Control(gains=eq18_gains()), options=sc.options)  # fmt: skip
+
+
+SCENARIOS = {"fig2": fig2, "fig3": fig3, "fig4": fig4, "fig2-eq18": fig2_eq18}
 
 
 def get_scenario(name: str, **kwargs) -> Scenario:

@@ -33,6 +33,8 @@ def slack_measure(y, options):
     q = y[:8]
     if options.slack_criterion == "linear":
         return jnp.minimum(q[6], q[6] + 3.0 * q[7])
+    if options.slack_criterion == "c1":
+        return q[6]
     eps0, eps1 = end_strains(q)
     return jnp.minimum(eps0, eps1)
 
@@ -41,8 +43,8 @@ class SolverConfig(eqx.Module):
     """Integrator choice.  Defaults chosen from benchmarks/solvers.py (see docs/performance.md)."""
 
     solver: Any = diffrax.Dopri8()
-    rtol: float = 1e-8
-    atol: float = 1e-10
+    rtol: float = 1e-6
+    atol: float = 1e-8
     max_steps: int = eqx.field(static=True, default=400_000)
     n_save: int = eqx.field(static=True, default=2001)
     t1_factor: float = 1.3  # integrate to t1 = factor * nominal retrieval angle
