@@ -152,3 +152,26 @@ def test_eq18_from_start_rotations_stable(eq18_result):
     assert np.abs(np.degrees(h["alpha_minus_pi"][late])).max() < 1.0
     assert np.abs(np.degrees(h["gamma"][late])).max() < 0.1
     assert s["max_abs_alpha_minus_pi_deg"] == pytest.approx(15.0, rel=1e-6)  # never grows
+
+
+# ---------- measured state (Eqs. 19-20) -------------------------------------------
+
+
+def test_fig4_succeeds_with_noisy_measurements(paper, fig4_result):
+    from tether_jax.measurements import SensorNoise
+    from tether_jax.system import Control
+
+    # small sensor errors: 1e-5 rad on the bowing angles and rotations, 1 cm on the
+    # range, 1e-4 per rad on the rate channels, plus a 2e-6 rad bias on the angles
+    std = np.array([1e-5] * 4 + [0.01, 1e-5, 1e-5] + [1e-4] * 4 + [0.1, 1e-4, 1e-4])
+    bias = np.array([2e-6] * 4 + [0.0, 2e-6, 2e-6] + [0.0] * 7)
+    sc = tj.get_scenario("fig4")
+    ctl = Control(gains=sc.control.gains, L_on=sc.control.L_on, measured=True,
+                  noise=SensorNoise(std, bias, seed=1))  # fmt: skip
+    noisy = tj.Scenario(name="fig4-noisy", q0=sc.q0, qd0=sc.qd0, schedule=sc.schedule,
+                        control=ctl, options=sc.options)  # fmt: skip
+    r = tj.summary_to_json(tj.simulate(paper, noisy))
+    clean = tj.summary_to_json(fig4_result)
+    assert r["status"] == "reached_final_length"
+    assert r["impulse_Ns"]["total"] == pytest.approx(clean["impulse_Ns"]["total"], rel=0.05)
+    assert r["min_tension_below_3km_N"] > 0.9 * clean["min_tension_below_3km_N"]

@@ -111,3 +111,17 @@ def test_tsit5_agrees_with_dopri8(short_params):
     assert float(b.summary["impulse_total_Ns"]) == pytest.approx(
         float(a.summary["impulse_total_Ns"]), rel=1e-3
     )
+
+
+def test_eccentric_orbit_time_follows_kepler():
+    # general eccentricity: dt/dtheta = 1/thetadot(theta); the elapsed time at the end
+    # must equal Kepler's time of flight from true anomaly 0 to theta_end
+    e = 0.05
+    p = tj.paper_params(L_final=50e3, eccentricity=e)
+    r = tj.simulate(p, tj.get_scenario("fig2"), **SHORT)
+    theta = float(r.summary["retrieval_angle_rad"])
+    E = 2 * np.arctan(np.sqrt((1 - e) / (1 + e)) * np.tan(theta / 2))
+    E = E + 2 * np.pi * np.floor((theta + np.pi) / (2 * np.pi))  # unwrap past pi
+    t_kepler = (E - e * np.sin(E)) / p.orbit_rate
+    assert float(r.summary["retrieval_time_s"]) == pytest.approx(t_kepler, rel=1e-7)
+    assert int(r.status) == tj.Status.REACHED_FINAL_LENGTH

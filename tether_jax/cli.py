@@ -72,8 +72,10 @@ def _run_scenario(name: str, args):
     from .scenarios import get_scenario
     from .simulation import simulate, summary_to_json
 
-    options = ModelOptions.printed() if args.printed_equations else ModelOptions()
-    scenario = get_scenario(name, options=options)
+    scenario = get_scenario(name)
+    if args.printed_equations:  # keep the scenario's own slack criterion
+        printed = ModelOptions.printed(slack_criterion=scenario.options.slack_criterion)
+        scenario = get_scenario(name, options=printed)
     result = simulate(paper_params(), scenario, config=_solver_config(args))
     summary = summary_to_json(result)
     summary["scenario"] = name

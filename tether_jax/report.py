@@ -15,31 +15,40 @@ PAPER = {
     "fig2": [
         ("retrieval_time_h", "retrieval time 100 km -> 250 m [h]", "approx. 4.2", 4.2),
         ("impulse_total_Ns", "total impulse [N s]", "500,000 (OCR; read 50,000)", 50_000.0),
-        ("min_tension_below_3km_N", "tension floor below 3 km [N]", "approx. 2", 2.0),
+        ("mean_tension_below_3km_N", "mean tension below 3 km [N]", "approx. 2", 2.0),
+        ("min_tension_below_3km_N", "min tension below 3 km [N]", "'nonzero'", None),
         ("max_abs_alpha_minus_pi_deg", "peak |alpha - pi| [deg]", "15 (initial)", 15.0),
         ("max_abs_gamma_deg", "peak |gamma| [deg]", "1 (initial)", 1.0),
         ("slack_length_m", "slack length [m]", "none", None),
     ],
     "fig3": [
         ("slack_length_m", "slack (C1 = 0) at L [m]", "approx. 6,000", 6000.0),
-        ("max_abs_alpha_minus_pi_deg", "peak |alpha - pi| [deg]", "decays (Fig. 3a)", None),
-        ("max_abs_gamma_deg", "peak |gamma| [deg]", "decays (Fig. 3a)", None),
+        (
+            "final_abs_alpha_minus_pi_deg",
+            "|alpha - pi| at the stop [deg]",
+            "decays (Fig. 3a)",
+            None,
+        ),
+        ("final_abs_gamma_deg", "|gamma| at the stop [deg]", "decays (Fig. 3a)", None),
         ("impulse_total_Ns", "impulse until the stop [N s]", "not stated", None),
     ],
     "fig4": [
         ("orbits", "retrieval [orbits]", "a little less than 1.5", 1.5),
         ("retrieval_time_h", "retrieval time [h]", "about 2", 2.0),
         ("impulse_total_Ns", "total impulse [N s]", "around 10,000", 10_000.0),
-        ("min_tension_below_3km_N", "tension floor below 3 km [N]", "finite (Fig. 4e)", None),
-        ("max_abs_alpha_minus_pi_deg", "peak |alpha - pi| [deg]", "goes to zero", None),
-        ("max_abs_gamma_deg", "peak |gamma| [deg]", "goes to zero", None),
+        ("mean_tension_below_3km_N", "mean tension below 3 km [N]", "finite (Fig. 4e)", None),
+        ("min_tension_below_3km_N", "min tension below 3 km [N]", "finite (Fig. 4e)", None),
+        ("final_abs_alpha_minus_pi_deg", "final |alpha - pi| [deg]", "goes to zero", None),
+        ("final_abs_gamma_deg", "final |gamma| [deg]", "goes to zero", None),
+        ("max_abs_alpha_minus_pi_deg", "peak |alpha - pi| (length-rate phase) [deg]", "-", None),
         ("slack_length_m", "slack length [m]", "none", None),
     ],
     "fig2-eq18": [
         ("retrieval_time_h", "retrieval time [h]", "as Fig. 2", 4.2),
         ("impulse_total_Ns", "total impulse [N s]", "not stated", None),
         ("max_abs_alpha_minus_pi_deg", "peak |alpha - pi| [deg]", "stable (like Fig. 3a)", None),
-        ("min_tension_below_3km_N", "tension floor below 3 km [N]", "not stated", None),
+        ("final_abs_alpha_minus_pi_deg", "final |alpha - pi| [deg]", "stable", None),
+        ("min_tension_below_3km_N", "min tension below 3 km [N]", "not stated", None),
         ("slack_length_m", "slack length [m]", "'may not be a problem'", None),
     ],
 }
@@ -54,11 +63,18 @@ NOTES = {
         "above 32 km, the floor thrust below 3 km) gives about 33,000 N s, the simplified "
         "model of Eq. 11 gives 32,000 N s, in line with ours."
     ),
+    ("fig2", "mean_tension_below_3km_N"): (
+        "The paper's 'approximately 2 N' is the floor 3 m_s w^2 L_T - m_s L w^2 c~^2 = "
+        "1.77-1.85 N that Eq. 16 sets (notes sec. 6); ours is the mean of the two end "
+        "tensions over the saved grid below 3 km."
+    ),
     ("fig2", "min_tension_below_3km_N"): (
-        "The paper's 'approximately 2 N' is the mean floor 3 m_s w^2 L_T = 1.85 N set by "
-        "Eq. 16. The undamped stiff C2 mode, excited by the initial C2 = -0.19e-3 (25 % off "
-        "its equilibrium), rides on top of that floor, so the instantaneous end tension "
-        "swings around 1.85 N; our number is the minimum over every accepted step."
+        "The undamped stiff C2 mode, excited by the initial C2 = -0.19e-3 (25 % off its "
+        "equilibrium), rides on top of the floor and its relative amplitude grows as the "
+        "tether shortens, so the instantaneous end tension swings around 1.85 N and dips "
+        "to this minimum (over every accepted step and three dense-output points inside "
+        "each) near 250 m. The paper's Fig. 2e shows the same rapid oscillation; it stays "
+        "'very low but nonzero'."
     ),
 }
 
@@ -101,6 +117,9 @@ def _ours(summary: dict) -> dict:
         "orbits": summary["orbits"],
         "impulse_total_Ns": imp["total"],
         "min_tension_below_3km_N": summary["min_tension_below_3km_N"],
+        "mean_tension_below_3km_N": summary["mean_tension_below_3km_N"],
+        "final_abs_alpha_minus_pi_deg": summary["final_abs_alpha_minus_pi_deg"],
+        "final_abs_gamma_deg": summary["final_abs_gamma_deg"],
         "max_abs_alpha_minus_pi_deg": summary["max_abs_alpha_minus_pi_deg"],
         "max_abs_gamma_deg": summary["max_abs_gamma_deg"],
         "slack_length_m": summary["slack_length_m"],
@@ -126,6 +145,11 @@ def _config_from(args):
     from .cli import _solver_config
 
     return _solver_config(args)
+
+
+def _cell(text: str) -> str:
+    """Escape '|' inside a Markdown table cell."""
+    return text.replace("|", "\\|")
 
 
 def _fmt(v) -> str:
@@ -165,7 +189,7 @@ def render(summaries: dict, figures: dict, extras: dict | None = None) -> str:
                 fill = {k: _fmt(v) for k, v in (extras or {}).items()}
                 notes.append(NOTES[(name, key)].format(**fill))
                 note = f"[{len(notes)}]"
-            lines.append(f"| {label} | {paper_text} | {_fmt(ours[key])} | {note} |")
+            lines.append(f"| {_cell(label)} | {_cell(paper_text)} | {_fmt(ours[key])} | {note} |")
         imp = s["impulse_Ns"]
         lines.append(
             f"| impulse alpha / gamma / c [N s] | - | {_fmt(imp['alpha'])} / "
@@ -212,7 +236,7 @@ def readme_table(summaries: dict) -> str:
             continue
         ours = _ours(summaries[name])
         for key, label, paper_text, _ in items[:3]:
-            rows.append(f"| {name} | {label} | {paper_text} | {_fmt(ours[key])} |")
+            rows.append(f"| {name} | {_cell(label)} | {_cell(paper_text)} | {_fmt(ours[key])} |")
     return "\n".join(rows)
 
 

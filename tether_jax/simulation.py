@@ -13,7 +13,15 @@ import numpy as np
 import optimistix as optx
 
 from .dynamics import end_strains
-from .monitor import MONITOR_NAMES, N_MONITOR, NONE, MonitoredSolver, monitor_init, state_norm
+from .monitor import (
+    FLOOR_REGION_M,
+    MONITOR_NAMES,
+    N_MONITOR,
+    NONE,
+    MonitoredSolver,
+    monitor_init,
+    state_norm,
+)
 from .params import Params
 from .scenarios import Scenario
 from .system import ETA, IMPULSE, N_STATE, QD, TIME, System, initial_state, outputs, vector_field
@@ -152,6 +160,9 @@ def _solve(params: Params, scenario: Scenario, cfg: SolverConfig):
     status = jnp.where(finite, status, Status.SOLVER_FAILURE).astype(jnp.int32)
     hist = _history(sys, ts_grid, ys_grid[:, :N_STATE])
     summary = _summary(sys, theta_end, y_end, status)
+    below = hist["L"] < FLOOR_REGION_M  # NaN rows (after the end) compare False
+    mean_T = 0.5 * (hist["tension_shuttle"] + hist["tension_subsatellite"])
+    summary["mean_tension_below_3km_N"] = jnp.sum(jnp.where(below, mean_T, 0.0)) / jnp.sum(below)
     stats = {
         "num_steps": sol.stats["num_steps"],
         "num_accepted_steps": sol.stats["num_accepted_steps"],
@@ -282,9 +293,12 @@ def summary_to_json(result: Result) -> dict:
         "min_tension_N": s["min_tension_N"],
         "min_tension_length_m": s["min_tension_length_m"],
         "min_tension_below_3km_N": s["min_tension_below_3km_N"],
+        "mean_tension_below_3km_N": s["mean_tension_below_3km_N"],
         "slack_length_m": s["slack_length_m"],
         "max_abs_alpha_minus_pi_deg": deg(s["max_abs_alpha_minus_pi_rad"]),
         "max_abs_gamma_deg": deg(s["max_abs_gamma_rad"]),
+        "final_abs_alpha_minus_pi_deg": deg(s["final_abs_alpha_minus_pi_rad"]),
+        "final_abs_gamma_deg": deg(s["final_abs_gamma_rad"]),
         "final_length_m": s["final_length_m"],
         "steps": int(np.asarray(result.stats["num_steps"])),
     }

@@ -21,6 +21,7 @@ import jax.numpy as jnp
 from .control import Gains, ThrustLimit, control_forces, nondimensional_thrusts
 from .dynamics import end_strains, mass_and_bias, residual, solve_unrolled
 from .environment import aerodynamic_forces
+from .measurements import SensorNoise, measured_state
 from .options import ModelOptions
 from .params import Params, force_scale, nd_groups, orbit_at
 
@@ -33,11 +34,19 @@ THRUSTERS = ("alpha", "gamma", "c")
 
 
 class Control(eqx.Module):
-    """Thruster control: gains, the length below which the thrusters fire, saturation."""
+    """Thruster control: gains, the length below which the thrusters fire, saturation,
+    and what the laws see.
+
+    measured: if True, the laws are fed the state reconstructed from the sensors of
+    Eqs. 19-20 (bowing angles, range, rotations and their rates; `measurements.py`),
+    optionally corrupted by `noise` (seeded, smooth Gaussian noise and bias per
+    sensor) instead of the true state."""
 
     gains: Gains
     L_on: float = 1e12  # thrusters fire for L <= L_on [m] (Fig. 2: always; Figs. 3/4: 20 km)
     limit: ThrustLimit = ThrustLimit()
+    measured: bool = eqx.field(static=True, default=False)
+    noise: SensorNoise | None = None
 
 
 class System(eqx.Module):
@@ -65,12 +74,14 @@ def thrusts(sys: System, theta, y):
     L = length(p, eta)
     nd = nd_groups(p, L, orbit.thetadot, orbit.F, orbit.G)
     eta_p = sys.schedule.eta_prime(p, theta, q, qd, eta)
-    return _thrusts(sys, q, qd, eta_p, nd, L, orbit.thetadot)
+    return _thrusts(sys, theta, q, qd, eta_p, nd, L, orbit.thetadot)
 
 
-def _thrusts(sys, q, qd, eta_p, nd, L, thetadot):
+def _thrusts(sys, theta, q, qd, eta_p, nd, L, thetadot):
     p = sys.params
     ctl = sys.control
+    if ctl.measured:  # Eqs. 19-20: the laws see the sensors' reconstruction
+        q, qd = measured_state(q, qd, L, eta_p, theta, ctl.noise)
     T_nd = nondimensional_thrusts(ctl.gains, q, qd, eta_p, nd.nu, jnp.sqrt(nd.omega_c2), L)
     T = ctl.limit(T_nd * force_scale(p, L, thetadot), p.thrust_limit)
     return jnp.where(L <= ctl.L_on, T, 0.0)
@@ -85,7 +96,7 @@ def vector_field(theta, y, sys: System):
     nd = nd_groups(p, L, orbit.thetadot, orbit.F, orbit.G)
     eta_p = sys.schedule.eta_prime(p, theta, q, qd, eta)
 
-    T = _thrusts(sys, q, qd, eta_p, nd, L, orbit.thetadot)
+    T = _thrusts(sys, theta, q, qd, eta_p, nd, L, orbit.thetadot)
     forces = control_forces(T, q, force_scale(p, L, orbit.thetadot))  # S, Eq. 8
     forces = forces + aerodynamic_forces(p, orbit, theta, q, qd, eta_p, L, opt)  # P
 

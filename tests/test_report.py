@@ -1,0 +1,51 @@
+"""The committed docs/reproduction.md (and the README's table) is what the code produces.
+
+Rendered from this session's simulations (the shared fixtures, package-default solver
+settings, as `tether-jax reproduce` uses) and compared with the committed files: the
+text must match with every number within 0.5 % (different CPUs may round the last
+printed digit differently; anything larger is a stale report).
+"""
+
+import re
+from pathlib import Path
+
+import pytest
+
+import tether_jax as tj
+from tether_jax import report
+
+ROOT = Path(__file__).resolve().parents[1]
+NUM = re.compile(r"-?\d[\d,]*\.?\d*(?:e[-+]?\d+)?")
+
+
+def _same(expected: str, actual: str, rel=5e-3):
+    skel_e, skel_a = NUM.sub("#", expected), NUM.sub("#", actual)
+    assert skel_e == skel_a, "report text differs: run `tether-jax reproduce` and commit"
+    for a, b in zip(NUM.findall(expected), NUM.findall(actual), strict=True):
+        x, y = float(a.replace(",", "")), float(b.replace(",", ""))
+        assert x == pytest.approx(y, rel=rel, abs=1e-12), (a, b)
+
+
+@pytest.fixture(scope="module")
+def summaries(fig2_result, fig3_result, fig4_result, eq18_result):
+    out = {}
+    for name, r in (("fig2", fig2_result), ("fig3", fig3_result), ("fig4", fig4_result),
+                    ("fig2-eq18", eq18_result)):  # fmt: skip
+        out[name] = tj.summary_to_json(r) | {"scenario": name}
+    return out
+
+
+def test_committed_report_matches_code(summaries, paper):
+    extras = {}
+    for key, crit in (("fig3_end_strain", "end_strain"), ("fig3_linear", "linear")):
+        sc = tj.get_scenario("fig3", options=tj.ModelOptions(slack_criterion=crit))
+        extras[key] = tj.summary_to_json(tj.simulate(paper, sc))["slack_length_m"]
+    figures = {n: f"figures/{n}/{n}.png" for n in summaries}
+    text = report.render(summaries, figures, extras)
+    _same((ROOT / "docs" / "reproduction.md").read_text(), text)
+
+
+def test_readme_table_matches_code(summaries):
+    readme = (ROOT / "README.md").read_text()
+    block = readme.split(report.README_START, 1)[1].split(report.README_END, 1)[0].strip()
+    _same(block, report.readme_table(summaries))
