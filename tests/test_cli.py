@@ -51,3 +51,23 @@ def test_simulate_json_keys(tmp_path, capsys):
     assert (tmp_path / "fig2" / "summary.json").exists()
     assert (tmp_path / "fig2" / "history.csv").exists()
     assert (tmp_path / "fig2" / "fig2.png").stat().st_size > 10_000
+
+
+def test_modes_json(capsys):
+    # independent references: fixed-length frequencies (notes sec. 4 table, 250 m) and
+    # the exact static tensions 3 m_s w^2 L (subsatellite), + 1.5 rho_t w^2 L^2 (shuttle)
+    assert main(["modes", "--length", "250", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["length_m"] == 250.0
+    f = out["frequencies"]
+    assert set(f) == {"pitch", "roll", "inplane_1", "inplane_2", "outofplane_1",
+                      "outofplane_2", "longitudinal_1", "longitudinal_2"}  # fmt: skip
+    assert f["pitch"] == pytest.approx(3**0.5, rel=1e-4)
+    assert f["roll"] == pytest.approx(2.0, rel=1e-4)
+    assert f["inplane_1"] == pytest.approx(175.3, rel=2e-3)
+    assert f["longitudinal_2"] == pytest.approx(57793, rel=1e-3)
+    w2, L, rho_t = 1.1e-3**2, 250.0, 6.554e-4
+    assert out["tension_N"]["subsatellite"] == pytest.approx(3 * 170 * w2 * L, rel=1e-3)
+    assert out["tension_N"]["shuttle"] == pytest.approx(
+        3 * 170 * w2 * L + 1.5 * rho_t * w2 * L**2, rel=1e-3
+    )

@@ -175,3 +175,15 @@ def test_fig4_succeeds_with_noisy_measurements(paper, fig4_result):
     assert r["status"] == "reached_final_length"
     assert r["impulse_Ns"]["total"] == pytest.approx(clean["impulse_Ns"]["total"], rel=0.05)
     assert r["min_tension_below_3km_N"] > 0.9 * clean["min_tension_below_3km_N"]
+
+
+def test_positive_KB1_sign_goes_slack_early(paper):
+    # docs/model.md "The sign of K_B1": the un-printed positive sign pumps B1 and the
+    # tether goes slack within the first 15 km of retrieval (we measured 87.4 km)
+    import equinox as eqx
+
+    sc = tj.get_scenario("fig4")
+    sc = eqx.tree_at(lambda s: s.schedule.law.K_B1, sc, 5e3 / 0.36)
+    s = tj.summary_to_json(tj.simulate(paper, sc))
+    assert s["status"] == "slack"
+    assert s["slack_length_m"] > 85e3

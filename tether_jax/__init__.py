@@ -6,7 +6,7 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-from . import scenarios, schedules  # noqa: E402, F401
+from . import linear, measurements, scenarios, schedules  # noqa: E402, F401
 from .control import Gain, Gains, ThrustLimit, eq18_gains, fig2_gains, fig4_gains  # noqa: E402
 from .options import ModelOptions  # noqa: E402
 from .params import Params, nd_groups_at_length, paper_params  # noqa: E402

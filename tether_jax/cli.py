@@ -146,8 +146,8 @@ def cmd_modes(args) -> int:
         "length_m": args.length,
         "frequencies": {k: float(v) for k, v in freqs.items()},
         "tension_N": {
-            "shuttle": float(eq["tension_shuttle_N"]),
-            "subsatellite": float(eq["tension_subsatellite_N"]),
+            "shuttle": float(eq["tension_shuttle"]),
+            "subsatellite": float(eq["tension_subsatellite"]),
         },  # fmt: skip
     }
     if args.json:

@@ -29,10 +29,18 @@ class Gain(eqx.Module):
     cos2_gamma: bool = eqx.field(static=True, default=False)
 
     def __call__(self, nu, eta_p, gamma):
+        """K itself (singular at eta' = 0 when per_inv_eta != 0)."""
+        return self._base(nu, gamma) + self.per_inv_eta / (-eta_p)
+
+    def times_eta(self, nu, eta_p, gamma):
+        """K eta', the product every law uses: finite at eta' = 0 (no 0/0)."""
+        return self._base(nu, gamma) * eta_p - self.per_inv_eta
+
+    def _base(self, nu, gamma):
         base = self.const + self.per_nu * nu
         if self.cos2_gamma:
             base = jnp.cos(gamma) ** 2 * base
-        return base + self.per_inv_eta / (-eta_p)
+        return base
 
 
 class Gains(eqx.Module):
@@ -111,10 +119,10 @@ class ThrustLimit(eqx.Module):
 def nondimensional_thrusts(gains: Gains, q, qd, eta_p, nu, omega_c, L):
     """(T~_alpha, T~_gamma, T~_c) from Eqs. 15, 13, 16, before saturation."""
     gamma = q[1]
-    K = {n: getattr(gains, n)(nu, eta_p, gamma) for n in _GAIN_NAMES}
+    Ke = {n: getattr(gains, n).times_eta(nu, eta_p, gamma) for n in _GAIN_NAMES}  # K eta'
     dal, dga, da1, da2, db1, db2, dc1, dc2 = (qd[i] for i in range(8))
-    T_gamma = (-K["K_gamma"] * dga - K["K_A1"] * da1 + K["K_A2"] * da2) * eta_p  # Eq. 13
-    T_alpha = (K["K_0"] + K["K_alpha"] * dal - K["K_B1"] * db1 + K["K_B2"] * db2) * eta_p  # Eq. 15
+    T_gamma = -Ke["K_gamma"] * dga - Ke["K_A1"] * da1 + Ke["K_A2"] * da2  # Eq. 13
+    T_alpha = Ke["K_0"] + Ke["K_alpha"] * dal - Ke["K_B1"] * db1 + Ke["K_B2"] * db2  # Eq. 15
     floor = 3.0 * jnp.maximum(gains.L_T - L, 0.0) / L  # Eq. 16, only for L < L_T
     T_c = -gains.K_c * omega_c * (dc1 + dc2) + floor  # Eq. 16
     return jnp.stack([T_alpha, T_gamma, T_c])
