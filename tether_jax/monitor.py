@@ -83,6 +83,14 @@ class MonitoredSolver(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSol
     def term_compatible_contr_kwargs(self):
         return self.solver.term_compatible_contr_kwargs
 
+    @property
+    def root_finder(self):  # implicit solvers: diffrax reads it through the wrapper
+        return self.solver.root_finder
+
+    @property
+    def root_find_max_steps(self):
+        return self.solver.root_find_max_steps
+
     def order(self, terms):
         return self.solver.order(terms)
 
@@ -115,3 +123,19 @@ def state_norm(x):
     """RMS norm over the physical state only (monitors carry no error)."""
     x = x[:N_STATE]
     return jnp.sqrt(jnp.mean(x**2))
+
+
+def resolve_root_finder_tols(solver, rtol, atol):
+    """Give an implicit solver's root finder the step controller's tolerances and norm
+    where it asks for them (diffrax's `use_stepsize_tol` placeholders), before wrapping:
+    diffrax cannot rewrite them through the wrapper."""
+    import equinox as eqx
+    from diffrax._root_finder import use_stepsize_tol
+
+    if not isinstance(solver, diffrax.AbstractImplicitSolver):
+        return solver
+    values = {"rtol": rtol, "atol": atol, "norm": state_norm}
+    for attr, value in values.items():
+        if getattr(solver.root_finder, attr) is use_stepsize_tol:
+            solver = eqx.tree_at(lambda s, a=attr: getattr(s.root_finder, a), solver, value)
+    return solver

@@ -20,6 +20,7 @@ from .monitor import (
     NONE,
     MonitoredSolver,
     monitor_init,
+    resolve_root_finder_tols,
     state_norm,
 )
 from .params import Params
@@ -130,7 +131,7 @@ def _solve(params: Params, scenario: Scenario, cfg: SolverConfig):
     t1 = cfg.t1_factor * scenario.schedule.nominal_theta(params)
     ts = jnp.linspace(0.0, t1, cfg.n_save)
     term = diffrax.ODETerm(_augmented_field)
-    solver = MonitoredSolver(cfg.solver)
+    solver = MonitoredSolver(resolve_root_finder_tols(cfg.solver, cfg.rtol, cfg.atol))
     sol = diffrax.diffeqsolve(
         term,
         solver,
