@@ -87,7 +87,7 @@ import optimistix as optx
 
 import tether_jax as tj
 import tether_jax.simulation as sim
-from tether_jax.monitor import MonitoredSolver, state_norm
+from tether_jax.monitor import state_norm
 from tether_jax.params import nd_groups, orbit_at
 from tether_jax.system import length
 
@@ -129,18 +129,6 @@ SUMMARY_KEYS = (
 # --------------------------------------------------------------------------------------
 # Solver wrappers (benchmark-side; tether_jax is not modified)
 # --------------------------------------------------------------------------------------
-
-
-class ImplicitAwareMonitoredSolver(MonitoredSolver):
-    """`MonitoredSolver` that also forwards the implicit-solver attributes."""
-
-    @property
-    def root_finder(self):
-        return self.solver.root_finder
-
-    @property
-    def root_find_max_steps(self):
-        return self.solver.root_find_max_steps
 
 
 def stiff_longitudinal(theta, y, sys_):
@@ -320,9 +308,7 @@ def build(cfg: Config, count: bool = False):
     )
     dyn, static = eqx.partition((params, scenario, scfg), eqx.is_array)
     fn = jax.jit(lambda d: sim._solve(*eqx.combine(d, static)))
-    patches = {}
-    if cfg.kind != "explicit":
-        patches["MonitoredSolver"] = ImplicitAwareMonitoredSolver
+    patches = {}  # tether_jax.monitor.MonitoredSolver forwards root_finder itself
     if count:
         patches["_augmented_field"] = counted(sim._augmented_field, "f")
     t0 = time.perf_counter()
