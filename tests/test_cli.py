@@ -26,6 +26,7 @@ def _run(args):
         (["modes", "--length", "nan"], "not a finite number"),
         (["modes"], "required"),
         (["frobnicate"], "invalid choice"),
+        (["sweep", "missing.toml"], "missing.toml: no such file"),
     ],
 )
 def test_bad_input_is_one_line_exit_2(args, needle):

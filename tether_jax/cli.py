@@ -1,4 +1,4 @@
-"""Command-line interface: `tether-jax simulate | modes | reproduce`.
+"""Command-line interface: `tether-jax simulate | modes | reproduce | sweep | report`.
 
 Bad input (unknown scenario, lengths outside (0, L_initial], malformed numbers) ends
 with a one-line error on stderr and exit code 2; never a traceback.
@@ -203,6 +203,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="README whose generated table block to refresh (if present)")  # fmt: skip
     solver_opts(r)
     r.set_defaults(func=cmd_reproduce, out="docs/figures")
+
+    from . import sweep_cli
+
+    sweep_cli.add_commands(sub)
     return p
 
 
