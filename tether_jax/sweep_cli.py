@@ -8,20 +8,11 @@ chunk in the store and the same command resumes.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
 
-
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if v <= 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
-    return v
+from .cli import _positive_int  # cli imports this module lazily: no cycle at import time
 
 
 def default_out(spec_path) -> Path:
