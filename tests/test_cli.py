@@ -4,6 +4,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from tether_jax.cli import main
@@ -50,7 +51,12 @@ def test_simulate_json_keys(tmp_path, capsys):
     assert set(out["impulse_Ns"]) >= {"alpha", "gamma", "c", "total"}
     assert out["status"] == "solver_failure"  # 300 steps cannot reach 250 m
     assert (tmp_path / "fig2" / "summary.json").exists()
-    assert (tmp_path / "fig2" / "history.csv").exists()
+    from tether_jax.store import read_history_csv
+
+    hist = read_history_csv(tmp_path / "fig2" / "history.csv")
+    assert hist["L"][0] == pytest.approx(100e3) and hist["t"][0] == 0.0
+    assert np.all(np.diff(hist["t"]) > 0) and np.all(np.diff(hist["L"]) < 0)
+    assert hist["alpha_minus_pi"][0] == pytest.approx(np.radians(15.0))
     assert (tmp_path / "fig2" / "fig2.png").stat().st_size > 10_000
 
 

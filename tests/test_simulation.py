@@ -98,6 +98,12 @@ def test_bad_scenario_inputs():
     with pytest.raises(ValueError, match="q0"):
         tj.Scenario(name="x", q0=np.zeros(7), qd0=np.zeros(8), schedule=sc.schedule,
                     control=sc.control)  # fmt: skip
+    # concrete jax arrays are validated too (they are not tracers)
+    with pytest.raises(ValueError, match="qd0"):
+        tj.Scenario(name="x", q0=sc.q0, qd0=jnp.full(8, jnp.nan), schedule=sc.schedule,
+                    control=sc.control)  # fmt: skip
+    with pytest.raises(ValueError, match="rtol"):
+        tj.SolverConfig(rtol=jnp.asarray(-1.0))
     with pytest.raises(ValueError, match="unknown scenario"):
         tj.get_scenario("fig9")
     with pytest.raises(ValueError, match="c_tilde"):

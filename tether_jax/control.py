@@ -57,12 +57,12 @@ class Gains(eqx.Module):
     L_T: float = 3000.0  # [m] length below which T_c adds the tension floor (Eq. 16)
 
 
-def fig2_gains(c_tilde: float = -0.36) -> Gains:
+def fig2_gains() -> Gains:
     """Fig. 2 gains: K_gamma = 2 + nu + 2/(-c~), K_A1 = 10/(-c~), K_A2 = 20/(-c~),
     K_0 = c^2 g (2 + nu), K_alpha = K_0 + 2/(-c~), K_B = K_A, K_c = 1, L_T = 3 km.
 
-    With eta' = c~ in Fig. 2, 1/(-c~) is written as the 1/(-eta') term."""
-    del c_tilde  # eta' == c~ throughout Fig. 2; the 1/(-eta') form is identical
+    With eta' = c~ throughout Fig. 2, 1/(-c~) is the 1/(-eta') term, so the same gains
+    follow any c~ of the exponential schedule."""
     k_a1 = Gain(per_inv_eta=10.0)
     k_a2 = Gain(per_inv_eta=20.0)
     return Gains(

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import diffrax
 import jax.numpy as jnp
+import numpy as np
 
 from .dynamics import end_strains
 from .system import N_STATE, System, length
@@ -42,7 +43,8 @@ def _values(sys: System, y):
     return tension, L, q
 
 
-def monitor_init(sys: System, theta, y):
+def monitor_values(sys: System, y):
+    """The monitored quantities at one state (also the initial monitor values)."""
     tension, L, q = _values(sys, y)
     below = jnp.where(L < FLOOR_REGION_M, tension, NONE)
     return jnp.stack([
@@ -52,18 +54,15 @@ def monitor_init(sys: System, theta, y):
     ])  # fmt: skip
 
 
-def monitor_update(sys: System, theta, m, y):
-    new = monitor_init(sys, theta, y)
-    lower = new[0] < m[0]
-    return jnp.stack([
-        jnp.minimum(m[0], new[0]),
-        jnp.where(lower, new[1], m[1]),
-        jnp.minimum(m[2], new[2]),
-        jnp.maximum(m[3], new[3]),
-        jnp.maximum(m[4], new[4]),
-        jnp.maximum(m[5], new[5]),
-        jnp.maximum(m[6], new[6]),
-    ])  # fmt: skip
+# running minimum (True) or maximum (False) per entry of MONITOR_NAMES; entry 1, the
+# length at the minimum tension, follows entry 0 instead
+_IS_MIN = np.array([True, False, True, False, False, False, False])
+
+
+def monitor_update(sys: System, m, y):
+    new = monitor_values(sys, y)
+    out = jnp.where(_IS_MIN, jnp.minimum(m, new), jnp.maximum(m, new))
+    return out.at[1].set(jnp.where(new[0] < m[0], new[1], m[1]))
 
 
 class MonitoredSolver(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolver):
@@ -108,8 +107,8 @@ class MonitoredSolver(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSol
         interp = self.solver.interpolation_cls(t0=t0, t1=t1, **dense_info)
         for frac in SUBSAMPLES:  # dense output inside the step, then the step end
             y_mid = interp.evaluate(t0 + frac * (t1 - t0))[:N_STATE]
-            m1 = monitor_update(args, t1, m1, y_mid)
-        m1 = monitor_update(args, t1, m1, y1[:N_STATE])
+            m1 = monitor_update(args, m1, y_mid)
+        m1 = monitor_update(args, m1, y1[:N_STATE])
         y1 = jnp.concatenate([y1[:N_STATE], m1])
         if y_error is not None:
             y_error = y_error.at[N_STATE:].set(0.0)

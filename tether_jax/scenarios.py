@@ -11,6 +11,7 @@ import numpy as np
 
 from .control import eq18_gains, fig2_gains, fig4_gains
 from .options import ModelOptions
+from .params import _is_concrete
 from .schedules import Exponential, LengthRateLaw, Mixed
 from .system import Control
 
@@ -39,7 +40,7 @@ class Scenario(eqx.Module):
     def __check_init__(self):
         for field in ("q0", "qd0"):
             v = getattr(self, field)
-            if not hasattr(v, "aval"):  # concrete
+            if _is_concrete(v):
                 a = np.asarray(v, float)
                 if a.shape[-1:] != (8,):
                     raise ValueError(f"Scenario.{field} must have 8 entries, got shape {a.shape}")
@@ -54,7 +55,7 @@ def fig2(options: ModelOptions | None = None, c_tilde: float = -0.36) -> Scenari
         q0=jnp.asarray(FIG2_Q0),
         qd0=jnp.zeros(8),
         schedule=Exponential(c_tilde=c_tilde),
-        control=Control(gains=fig2_gains(c_tilde)),
+        control=Control(gains=fig2_gains()),
         options=options or ModelOptions(),
     )
 

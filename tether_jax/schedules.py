@@ -134,7 +134,7 @@ class Mixed(eqx.Module):
         x = jnp.clip((L - self.L1) / self.ramp_length, 0.0, 1.0)
         w = x * x * (3.0 - 2.0 * x)  # smoothstep: 0 at L1, 1 at L1 + ramp
         modulated = c * (1.0 + w * self.law.modulation(p, theta, q, qd, eta))
-        uniform = c * self.L2 / L
+        uniform = Uniform(c_tilde=c, L_ref=self.L2).eta_prime(p, theta, q, qd, eta)
         return jnp.where(L > self.L1, modulated, jnp.where(L > self.L2, c, uniform))
 
     def nominal_theta(self, p: Params):

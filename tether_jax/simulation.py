@@ -19,11 +19,11 @@ from .monitor import (
     N_MONITOR,
     NONE,
     MonitoredSolver,
-    monitor_init,
+    monitor_values,
     resolve_root_finder_tols,
     state_norm,
 )
-from .params import Params
+from .params import Params, _is_concrete
 from .scenarios import Scenario
 from .system import ETA, IMPULSE, N_STATE, QD, TIME, System, initial_state, outputs, vector_field
 
@@ -62,7 +62,7 @@ class SolverConfig(eqx.Module):
     def __check_init__(self):
         for name in ("rtol", "atol"):
             v = getattr(self, name)
-            if not hasattr(v, "aval") and not (float(v) > 0):
+            if _is_concrete(v) and not np.all(np.asarray(v, float) > 0):
                 raise ValueError(f"SolverConfig.{name} must be > 0, got {v!r}")
         if self.max_steps < 1:
             raise ValueError("SolverConfig.max_steps must be >= 1")
@@ -127,7 +127,7 @@ def _solve(params: Params, scenario: Scenario, cfg: SolverConfig):
     """Pure solve: (status, summary, history, final_state, stats).  vmap/grad-safe."""
     sys = System(params, scenario.control, scenario.schedule, scenario.options)
     y0 = initial_state(scenario.q0, scenario.qd0)
-    y0 = jnp.concatenate([y0, monitor_init(sys, 0.0, y0)])
+    y0 = jnp.concatenate([y0, monitor_values(sys, y0)])
     t1 = cfg.t1_factor * scenario.schedule.nominal_theta(params)
     ts = jnp.linspace(0.0, t1, cfg.n_save)
     term = diffrax.ODETerm(_augmented_field)
