@@ -204,9 +204,10 @@ def build_parser() -> argparse.ArgumentParser:
     solver_opts(r)
     r.set_defaults(func=cmd_reproduce, out="docs/figures")
 
-    from . import sweep_cli
+    from . import sweep_cli, tune_cli
 
     sweep_cli.add_commands(sub)
+    tune_cli.add_commands(sub)
     return p
 
 

@@ -18,6 +18,7 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .options import ModelOptions
 from .params import K_CONST, NDGroups
@@ -201,22 +202,39 @@ def solve_unrolled(M, b):
     C1/C2 block, whose 2x2 determinant is -8/105 - 4 nu/525, bounded away from 0.  Unrolled
     code is about twice as fast as `jnp.linalg.solve` under `vmap` for n = 8.
     """
-    n = b.shape[0]
+    return lu_solve_unrolled(lu_unrolled(M), b)
+
+
+def lu_unrolled(M):
+    """Doolittle LU factors of a small dense M (no pivoting; see `solve_unrolled`), as
+    nested lists of scalars: (L multipliers, U rows)."""
+    n = M.shape[0]
     A = [[M[i, j] for j in range(n)] for i in range(n)]
-    x = [b[i] for i in range(n)]
+    Lf = [[None] * n for _ in range(n)]
     for c in range(n):
         inv = 1.0 / A[c][c]
         for r in range(c + 1, n):
             f = A[r][c] * inv
+            Lf[r][c] = f
             for j in range(c + 1, n):
                 A[r][j] = A[r][j] - f * A[c][j]
-            x[r] = x[r] - f * x[c]
+    return Lf, A
+
+
+def lu_solve_unrolled(factors, b):
+    """Solve with the factors of `lu_unrolled` (forward then back substitution)."""
+    Lf, U = factors
+    n = b.shape[0]
+    x = [b[i] for i in range(n)]
+    for c in range(n):
+        for r in range(c + 1, n):
+            x[r] = x[r] - Lf[r][c] * x[c]
     out = [None] * n
     for r in reversed(range(n)):
         acc = x[r]
         for j in range(r + 1, n):
-            acc = acc - A[r][j] * out[j]
-        out[r] = acc / A[r][r]
+            acc = acc - U[r][j] * out[j]
+        out[r] = acc / U[r][r]
     return jnp.stack(out)
 
 
@@ -240,6 +258,46 @@ def solve_accelerations(q, qd, eta_p, nd: NDGroups, forces, opt: ModelOptions, e
 
     M, r0 = mass_and_bias(r, dtype=q.dtype)
     return solve_unrolled(M, -r0)
+
+
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(24)
+_KV_XI, _KV_W = 0.5 * (_GL_X + 1.0), 0.5 * _GL_W  # Gauss-Legendre on [0, 1]
+
+
+def strain_field(q, xi):
+    """Axial strain eps(xi) = C1 + 3 C2 xi^2 + (U_xi^2 + W_xi^2)/2 along the tether."""
+    a1, a2, b1, b2, c1, c2 = q[A1], q[A2], q[B1], q[B2], q[C1], q[C2]
+    s2 = math.sqrt(2.0) * math.pi
+    c_1, c_2 = jnp.cos(math.pi * xi), jnp.cos(2.0 * math.pi * xi)
+    U_xi = s2 * (a1 * c_1 + 2.0 * a2 * c_2)
+    W_xi = s2 * (b1 * c_1 + 2.0 * b2 * c_2)
+    return c1 + 3.0 * c2 * xi**2 + 0.5 * (U_xi**2 + W_xi**2)
+
+
+def strain_forces(q, eps_like, nd: NDGroups):
+    """Rows of A1-A8 of the generalized force int eps_like(xi) d eps/dq_j dxi (EA L units).
+
+    With eps_like = eps it is the elastic force (the W2 / omega_c^2 terms of A3-A8);
+    with eps_like = eps_dot it is the Kelvin-Voigt damping force (times tau).
+    Row scalings: A3-A6 Omega^2, A7 omega_c^2, A8 = (C1-row - C2-row) / nu."""
+    dq = jax.jacfwd(strain_field)(q, _KV_XI)  # (n_xi, 8)
+    g = jnp.asarray(_KV_W * eps_like) @ dq  # int eps_like d eps/dq_j dxi
+    W2, wc2 = nd.Omega2, nd.omega_c2
+    zero = jnp.zeros_like(g[0])
+    return jnp.stack([zero, zero, W2 * g[A1], W2 * g[A2], W2 * g[B1], W2 * g[B2],
+                      wc2 * g[C1], W2 * (g[C1] - g[C2])])  # fmt: skip
+
+
+def kelvin_voigt_forces(q, qd, nd: NDGroups, tau_theta):
+    """Kelvin-Voigt generalized forces (8,), on the right-hand side like P and S.
+
+    The dissipation function R = (tau / 2) EA L int eps_dot^2 dxi gives
+    Q_j = -tau EA L int eps_dot d eps/dq_j dxi: the strain rate enters the longitudinal
+    and (through the transverse strain) the transverse equations.  tau_theta =
+    tau thetadot converts d/dt to d/dtheta; 24-point Gauss-Legendre in xi is exact
+    for these trigonometric polynomials to rounding."""
+    eps_dot = jax.jvp(lambda x: strain_field(x, _KV_XI), (q,), (qd,))[1]
+    return tau_theta * strain_forces(q, eps_dot, nd)
 
 
 def end_strains(q):

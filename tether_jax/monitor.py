@@ -18,12 +18,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from .dynamics import end_strains
-from .system import N_STATE, System, length
+from .system import N_STATE, System, length, physical_state
 
 MONITOR_NAMES = (
     "min_tension",
     "min_tension_length",
     "min_tension_below_3km",
+    "max_tension_below_3km",
     "max_abs_alpha_minus_pi",
     "max_abs_gamma",
     "max_A_amplitude",
@@ -35,20 +36,20 @@ SUBSAMPLES = (0.25, 0.5, 0.75)  # dense-output samples per step, besides its end
 NONE = 1e30  # finite sentinel for "no sample yet" (inf would trip finiteness checks)
 
 
-def _values(sys: System, y):
-    q = y[:8]
+def _values(sys: System, theta, y):
+    q, _, eta, swing = physical_state(sys, theta, y)
     eps0, eps1 = end_strains(q)
-    tension = sys.params.EA * jnp.minimum(eps0, eps1)
-    L = length(sys.params, y[16])
-    return tension, L, q
+    low = sys.params.EA * jnp.minimum(eps0 - swing[0], eps1 - swing[1])
+    high = sys.params.EA * jnp.maximum(eps0 + swing[0], eps1 + swing[1])
+    return low, high, length(sys.params, eta), q
 
 
-def monitor_values(sys: System, y):
+def monitor_values(sys: System, theta, y):
     """The monitored quantities at one state (also the initial monitor values)."""
-    tension, L, q = _values(sys, y)
-    below = jnp.where(L < FLOOR_REGION_M, tension, NONE)
+    tension, high, L, q = _values(sys, theta, y)
+    below = L < FLOOR_REGION_M
     return jnp.stack([
-        tension, L, below,
+        tension, L, jnp.where(below, tension, NONE), jnp.where(below, high, -NONE),
         jnp.abs(q[0] - jnp.pi), jnp.abs(q[1]),
         jnp.sqrt(q[2] ** 2 + q[3] ** 2), jnp.sqrt(q[4] ** 2 + q[5] ** 2),
     ])  # fmt: skip
@@ -56,11 +57,11 @@ def monitor_values(sys: System, y):
 
 # running minimum (True) or maximum (False) per entry of MONITOR_NAMES; entry 1, the
 # length at the minimum tension, follows entry 0 instead
-_IS_MIN = np.array([True, False, True, False, False, False, False])
+_IS_MIN = np.array([True, False, True, False, False, False, False, False])
 
 
-def monitor_update(sys: System, m, y):
-    new = monitor_values(sys, y)
+def monitor_update(sys: System, m, theta, y):
+    new = monitor_values(sys, theta, y)
     out = jnp.where(_IS_MIN, jnp.minimum(m, new), jnp.maximum(m, new))
     return out.at[1].set(jnp.where(new[0] < m[0], new[1], m[1]))
 
@@ -105,10 +106,13 @@ class MonitoredSolver(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSol
         )
         m1 = y0[N_STATE:]
         interp = self.solver.interpolation_cls(t0=t0, t1=t1, **dense_info)
-        for frac in SUBSAMPLES:  # dense output inside the step, then the step end
-            y_mid = interp.evaluate(t0 + frac * (t1 - t0))[:N_STATE]
-            m1 = monitor_update(args, m1, y_mid)
-        m1 = monitor_update(args, m1, y1[:N_STATE])
+        # dense output inside the step, then the step end; the quasi-static model has no
+        # fast oscillation left in its state (its swing is an envelope): step ends suffice
+        subsamples = () if args.options.longitudinal == "quasi_static" else SUBSAMPLES
+        for frac in subsamples:
+            t_mid = t0 + frac * (t1 - t0)
+            m1 = monitor_update(args, m1, t_mid, interp.evaluate(t_mid)[:N_STATE])
+        m1 = monitor_update(args, m1, t1, y1[:N_STATE])
         y1 = jnp.concatenate([y1[:N_STATE], m1])
         if y_error is not None:
             y_error = y_error.at[N_STATE:].set(0.0)

@@ -1,6 +1,7 @@
 """Structural model options: which reading of the paper's printed equations to use.
 
-Every field is static (it changes the traced program, not a number).  The default
+Every field but `quasi_static_ratio` is static (it changes the traced program, not a
+number).  The default
 is the corrected model documented in docs/model.md; `ModelOptions.printed()` selects
 the equations exactly as the OCR copy prints them (where it is legible).
 """
@@ -8,6 +9,8 @@ the equations exactly as the OCR copy prints them (where it is legible).
 from __future__ import annotations
 
 import equinox as eqx
+import jax
+import numpy as np
 
 
 class ModelOptions(eqx.Module):
@@ -30,6 +33,16 @@ class ModelOptions(eqx.Module):
             "C1 becomes zero"), or "linear" (min(C1, C1 + 3 C2) <= 0, the linear part
             of the strain only).
         tether_drag: include aerodynamic drag on the tether (off in the paper).
+        kelvin_voigt: Kelvin-Voigt material damping of the tether, sigma = E (eps +
+            tau eps_dot) with tau = `Params.kv_retardation_time` (off in the paper).
+        longitudinal: "full" integrates C2 (resolving its ~3.24 Omega oscillation, the
+            stiff mode); "quasi_static" slaves C2 to its quasi-static value and carries
+            the fast mode's oscillation by its adiabatic action (`fast_mode.py`,
+            docs/model.md "Quasi-static C2").
+        quasi_static_ratio: with longitudinal="quasi_static", the full model runs until
+            omega_fast / omega_slow of the longitudinal block reaches this ratio (about
+            15 km in Fig. 2 for 15), then the reduced model takes over; 0 = reduced from
+            the start.  The ratio is the safety rule of the reduction (docs/model.md).
     """
 
     coupling_83_times_eta: bool = eqx.field(static=True, default=True)
@@ -40,6 +53,9 @@ class ModelOptions(eqx.Module):
     a2_gravity_elastic: bool = eqx.field(static=True, default=False)
     slack_criterion: str = eqx.field(static=True, default="end_strain")
     tether_drag: bool = eqx.field(static=True, default=False)
+    kelvin_voigt: bool = eqx.field(static=True, default=False)
+    longitudinal: str = eqx.field(static=True, default="full")
+    quasi_static_ratio: float = 15.0  # an array leaf: changing it does not recompile
 
     def __check_init__(self):
         if self.a4_a6_eta_coefficient not in (3, 4):
@@ -50,6 +66,12 @@ class ModelOptions(eqx.Module):
             raise ValueError(
                 "ModelOptions.slack_criterion must be 'end_strain', 'c1' or 'linear'"
             )
+
+        if self.longitudinal not in ("full", "quasi_static"):
+            raise ValueError("ModelOptions.longitudinal must be 'full' or 'quasi_static'")
+        r = self.quasi_static_ratio
+        if not isinstance(r, jax.core.Tracer) and not np.all(np.asarray(r, float) >= 0):
+            raise ValueError("ModelOptions.quasi_static_ratio must be >= 0")
 
     @classmethod
     def printed(cls, **overrides) -> ModelOptions:

@@ -56,6 +56,9 @@ class Params(eqx.Module):
     mu: float = MU_EARTH  # gravitational parameter [m^3/s^2]
     earth_radius: float = R_EARTH  # [m]
     earth_rotation_rate: float = OMEGA_EARTH  # [rad/s]
+    # Kelvin-Voigt retardation time [s], used only with ModelOptions(kelvin_voigt=True):
+    # loss factor 1e-3 at 1 Hz (docs/model.md, "Material damping")
+    kv_retardation_time: float = 1e-3 / (2.0 * math.pi)
 
     def __check_init__(self):
         validate_params(self)
@@ -100,7 +103,12 @@ _POSITIVE = (
     "mu",
     "earth_radius",
 )
-_NON_NEGATIVE = ("drag_coefficient", "tether_drag_coefficient", "earth_rotation_rate")
+_NON_NEGATIVE = (
+    "drag_coefficient",
+    "tether_drag_coefficient",
+    "earth_rotation_rate",
+    "kv_retardation_time",
+)
 
 
 def validate_params(p: Params) -> None:
@@ -129,6 +137,12 @@ def validate_params(p: Params) -> None:
                 f"Params.L_final must be < L_initial, got L_final={p.L_final!r}, "
                 f"L_initial={p.L_initial!r}"
             )
+
+
+def retardation_time(loss_factor, frequency_hz):
+    """Kelvin-Voigt retardation time tau [s] with loss factor `loss_factor` [-] at
+    `frequency_hz` [Hz]: eta = omega tau."""
+    return loss_factor / (2.0 * math.pi * frequency_hz)
 
 
 def paper_params(**overrides) -> Params:

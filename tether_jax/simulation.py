@@ -13,6 +13,7 @@ import numpy as np
 import optimistix as optx
 
 from .dynamics import end_strains
+from .fast_mode import frequency_ratio, reduce_initial_state
 from .monitor import (
     FLOOR_REGION_M,
     MONITOR_NAMES,
@@ -25,7 +26,19 @@ from .monitor import (
 )
 from .params import Params, _is_concrete
 from .scenarios import Scenario
-from .system import ETA, IMPULSE, N_STATE, QD, TIME, System, initial_state, outputs, vector_field
+from .system import (
+    ETA,
+    IMPULSE,
+    N_STATE,
+    QD,
+    TIME,
+    System,
+    initial_state,
+    outputs,
+    outputs_and_q,
+    physical_state,
+    vector_field,
+)
 
 
 class Status(enum.IntEnum):
@@ -37,15 +50,17 @@ class Status(enum.IntEnum):
     INCOMPLETE = 3  # t1 reached before either event
 
 
-def slack_measure(y, options):
-    """> 0 while taut; the slack event fires at its zero crossing."""
-    q = y[:8]
-    if options.slack_criterion == "linear":
-        return jnp.minimum(q[6], q[6] + 3.0 * q[7])
-    if options.slack_criterion == "c1":
-        return q[6]
+def slack_measure(sys: System, theta, y):
+    """> 0 while taut; the slack event fires at its zero crossing.  In the quasi-static
+    model the strains are the lower envelope of the fast-mode swing."""
+    q, _, _, swing = physical_state(sys, theta, y)
+    criterion = sys.options.slack_criterion
+    if criterion == "linear":
+        return jnp.minimum(q[6] - swing[0], q[6] + 3.0 * q[7] - swing[1])
+    if criterion == "c1":
+        return q[6] - swing[0]
     eps0, eps1 = end_strains(q)
-    return jnp.minimum(eps0, eps1)
+    return jnp.minimum(eps0 - swing[0], eps1 - swing[1])
 
 
 class SolverConfig(eqx.Module):
@@ -75,7 +90,10 @@ class Result(eqx.Module):
 
     `history` holds arrays on a uniform theta grid (rows after the end are NaN):
     theta [rad], t [s], L [m], alpha_minus_pi, gamma [rad], A1..C2 [-],
-    T_alpha, T_gamma, T_c [N], tension_shuttle, tension_subsatellite [N].
+    T_alpha, T_gamma, T_c [N], tension_shuttle, tension_subsatellite [N] and
+    tension_swing_shuttle, tension_swing_subsatellite [N] (the amplitude of the fast
+    longitudinal oscillation about them in the quasi-static model; 0 in the full model,
+    whose tensions include it).
     `summary` holds scalars (SI); `status` a `Status` code; `final_state` y at the end.
     """
 
@@ -86,23 +104,30 @@ class Result(eqx.Module):
     stats: dict
 
 
-def _events(options, eta_final):
+def _events(eta_final, switch_ratio=None, root_tol=(1e-10, 1e-12)):
+    """Terminal events: final length reached, slack, and (first phase of the quasi-static
+    model) the hand-over to the reduced model once omega_fast / omega_slow >= ratio."""
+
     def reached(t, y, args, **kw):
         return y[ETA] - eta_final
 
     def slack(t, y, args, **kw):
-        return slack_measure(y[:N_STATE], options)
+        return slack_measure(args, t, y[:N_STATE])
 
-    return diffrax.Event(
-        cond_fn=(reached, slack),
-        root_finder=optx.Newton(rtol=1e-10, atol=1e-12),
-    )
+    conds = (reached, slack)
+    if switch_ratio is not None:
+
+        def switch(t, y, args, **kw):
+            return frequency_ratio(args, t, y) - switch_ratio
+
+        conds = conds + (switch,)
+    rtol, atol = root_tol
+    return diffrax.Event(cond_fn=conds, root_finder=optx.Newton(rtol=rtol, atol=atol))
 
 
 def _history(sys: System, ts, ys):
     def one(theta, y):
-        o = outputs(sys, theta, y)
-        q = y[:8]
+        o, q = outputs_and_q(sys, theta, y)
         h = {
             "theta": theta,
             "t": y[TIME],
@@ -112,7 +137,8 @@ def _history(sys: System, ts, ys):
         }
         for i, n in enumerate(("A1", "A2", "B1", "B2", "C1", "C2")):
             h[n] = q[2 + i]
-        for n in ("T_alpha", "T_gamma", "T_c", "tension_shuttle", "tension_subsatellite"):
+        for n in ("T_alpha", "T_gamma", "T_c", "tension_shuttle", "tension_subsatellite",
+                  "tension_swing_shuttle", "tension_swing_subsatellite"):  # fmt: skip
             h[n] = o[n]
         return h
 
@@ -127,49 +153,122 @@ def _solve(params: Params, scenario: Scenario, cfg: SolverConfig):
     """Pure solve: (status, summary, history, final_state, stats).  vmap/grad-safe."""
     sys = System(params, scenario.control, scenario.schedule, scenario.options)
     y0 = initial_state(scenario.q0, scenario.qd0)
-    y0 = jnp.concatenate([y0, monitor_values(sys, y0)])
     t1 = cfg.t1_factor * scenario.schedule.nominal_theta(params)
     ts = jnp.linspace(0.0, t1, cfg.n_save)
-    term = diffrax.ODETerm(_augmented_field)
+    if scenario.options.longitudinal == "quasi_static":
+        return _solve_two_phase(sys, y0, t1, ts, cfg)
+    y0 = jnp.concatenate([y0, monitor_values(sys, 0.0, y0)])
+    sol = _integrate(sys, y0, 0.0, t1, ts, cfg, _events(params.eta_final))
+    status = _status(sol)
+    (ts_grid, ts_end), (ys_grid, ys_end) = sol.ts, sol.ys
+    y_end, theta_end = ys_end[-1], ts_end[-1]
+    status = _finite_status(status, y_end)
+    hist = _history(sys, ts_grid, ys_grid[:, :N_STATE])
+    summary = _summary(sys, theta_end, y_end, status, hist)
+    return status, summary, hist, y_end[:N_STATE], _stats(sol)
+
+
+def _solve_two_phase(sys: System, y0, t1, ts, cfg: SolverConfig):
+    """Quasi-static model: the full model while the fast mode is not yet well separated
+    (omega_fast / omega_slow < `ModelOptions.quasi_static_ratio`), then the reduced
+    model from the hand-over state (`fast_mode.reduce_initial_state`) to the end.
+    Both phases always run (a zero-length second phase when the first one ends the
+    retrieval), so the program is the same for every member of a batch."""
+    opt = sys.options
+    full = System(sys.params, sys.control, sys.schedule, _with(opt, longitudinal="full"))
+    ratio = opt.quasi_static_ratio
+    start_reduced = frequency_ratio(full, 0.0, y0) >= ratio
+    t1_first = jnp.where(start_reduced, 0.0, t1)
+    y0 = jnp.concatenate([y0, monitor_values(full, 0.0, y0)])
+    ev1 = _events(sys.params.eta_final, ratio, root_tol=_QS_ROOT_TOL)
+    sol1 = _integrate(full, y0, 0.0, t1_first, jnp.minimum(ts, t1_first), cfg, ev1)
+    (ts1, ts1_end), (ys1, ys1_end) = sol1.ts, sol1.ys
+    theta_s, y_s = ts1_end[-1], ys1_end[-1]
+    mask1 = sol1.event_mask if sol1.event_mask is not None else (False, False, False)
+    switched = start_reduced | (diffrax.is_okay(sol1.result) & mask1[2] & ~mask1[0] & ~mask1[1])
+    y_red = jnp.concatenate([reduce_initial_state(sys, y_s[:N_STATE], theta_s), y_s[N_STATE:]])
+    y2 = jnp.where(switched, y_red, y_s)
+    t1_second = jnp.where(switched, t1, theta_s)
+    sol2 = _integrate(sys, y2, theta_s, t1_second, jnp.clip(ts, theta_s, t1_second), cfg,
+                      _events(sys.params.eta_final, root_tol=_QS_ROOT_TOL))  # fmt: skip
+    (ts2, ts2_end), (ys2, ys2_end) = sol2.ts, sol2.ys
+    # history: first-phase rows before the hand-over, second-phase rows after it
+    first_rows = ts < theta_s
+    second_rows = switched & ~first_rows & jnp.isfinite(ts2)
+    h1 = _history(full, jnp.where(first_rows, ts1, jnp.inf), ys1[:, :N_STATE])
+    h2 = _history(sys, jnp.where(second_rows, ts2, jnp.inf), ys2[:, :N_STATE])
+    hist = {k: jnp.where(first_rows, h1[k], h2[k]) for k in h1}
+    status1 = _status(sol1, switch_event=True)
+    status = jnp.where(switched, _status(sol2), status1)
+    y_end = jnp.where(switched, ys2_end[-1], ys1_end[-1])
+    theta_end = jnp.where(switched, ts2_end[-1], theta_s)
+    status = _finite_status(status, y_end)
+    s_red = _summary(sys, theta_end, y_end, status, hist)
+    s_full = _summary(full, theta_end, y_end, status, hist)
+    summary = {k: jnp.where(switched, s_red[k], s_full[k]) for k in s_red}
+    summary["handover_length_m"] = jnp.where(
+        switched, sys.params.L_initial * jnp.exp(y_s[ETA]), jnp.nan
+    )
+    st1, st2 = _stats(sol1), _stats(sol2)
+    stats = {k: st1[k] + st2[k] for k in st1}
+    return status, summary, hist, y_end[:N_STATE], stats
+
+
+# Event-time tolerances [rad] of the quasi-static solve: the slaved solve in its slack
+# measure is noisy at the 1e-12 level, where Newton on the event time can stall (seen on
+# Fig. 3); 1e-8 rad is ~10 us of retrieval time.
+_QS_ROOT_TOL = (1e-8, 1e-8)
+
+
+def _with(options, **changes):
+    fields = {f: getattr(options, f) for f in options.__dataclass_fields__}
+    return type(options)(**{**fields, **changes})
+
+
+def _integrate(sys: System, y0, t0, t1, ts, cfg: SolverConfig, event):
     solver = MonitoredSolver(resolve_root_finder_tols(cfg.solver, cfg.rtol, cfg.atol))
-    sol = diffrax.diffeqsolve(
-        term,
+    return diffrax.diffeqsolve(
+        diffrax.ODETerm(_augmented_field),
         solver,
-        t0=0.0,
+        t0=t0,
         t1=t1,
         dt0=1e-3,
         y0=y0,
         args=sys,
         saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)]),
         stepsize_controller=diffrax.PIDController(rtol=cfg.rtol, atol=cfg.atol, norm=state_norm),
-        event=_events(scenario.options, params.eta_final),
+        event=event,
         max_steps=cfg.max_steps,
         throw=False,
         progress_meter=diffrax.TqdmProgressMeter() if cfg.progress else diffrax.NoProgressMeter(),
     )
+
+
+def _status(sol, switch_event=False):
+    """Status code of one diffrax solution (the hand-over event is not an ending)."""
     ok = diffrax.is_okay(sol.result)
-    ev_reached, ev_slack = sol.event_mask if sol.event_mask is not None else (False, False)
-    status = jnp.where(
+    n = 3 if switch_event else 2
+    mask = sol.event_mask if sol.event_mask is not None else (False,) * n
+    ev_reached, ev_slack = mask[0], mask[1]
+    return jnp.where(
         ~ok,
         Status.SOLVER_FAILURE,
         jnp.where(ev_slack, Status.SLACK, jnp.where(ev_reached, Status.REACHED_FINAL_LENGTH,
                                                      Status.INCOMPLETE)),
     )  # fmt: skip
-    (ts_grid, ts_end), (ys_grid, ys_end) = sol.ts, sol.ys
-    y_end, theta_end = ys_end[-1], ts_end[-1]
+
+
+def _finite_status(status, y_end):
     finite = jnp.all(jnp.isfinite(y_end))
-    status = jnp.where(finite, status, Status.SOLVER_FAILURE).astype(jnp.int32)
-    hist = _history(sys, ts_grid, ys_grid[:, :N_STATE])
-    summary = _summary(sys, theta_end, y_end, status)
-    below = hist["L"] < FLOOR_REGION_M  # NaN rows (after the end) compare False
-    mean_T = 0.5 * (hist["tension_shuttle"] + hist["tension_subsatellite"])
-    summary["mean_tension_below_3km_N"] = jnp.sum(jnp.where(below, mean_T, 0.0)) / jnp.sum(below)
-    stats = {
+    return jnp.where(finite, status, Status.SOLVER_FAILURE).astype(jnp.int32)
+
+
+def _stats(sol):
+    return {
         "num_steps": sol.stats["num_steps"],
         "num_accepted_steps": sol.stats["num_accepted_steps"],
         "num_rejected_steps": sol.stats["num_rejected_steps"],
     }
-    return status, summary, hist, y_end[:N_STATE], stats
 
 
 def _augmented_field(theta, y, sys):
@@ -177,12 +276,15 @@ def _augmented_field(theta, y, sys):
     return jnp.concatenate([dy, jnp.zeros((N_MONITOR,), dy.dtype)])
 
 
-def _summary(sys: System, theta_end, y_end, status):
+def _summary(sys: System, theta_end, y_end, status, hist):
     m = dict(zip(MONITOR_NAMES, y_end[N_STATE:], strict=True))
     impulse = y_end[IMPULSE]
     o = outputs(sys, theta_end, y_end[:N_STATE])
     slack = status == Status.SLACK
+    below = hist["L"] < FLOOR_REGION_M  # NaN rows (after the end) compare False
+    mean_T = 0.5 * (hist["tension_shuttle"] + hist["tension_subsatellite"])
     return {
+        "mean_tension_below_3km_N": jnp.sum(jnp.where(below, mean_T, 0.0)) / jnp.sum(below),
         "retrieval_time_s": y_end[TIME],
         "retrieval_angle_rad": theta_end,
         "orbits": theta_end / (2 * jnp.pi),
@@ -195,6 +297,9 @@ def _summary(sys: System, theta_end, y_end, status):
         "min_tension_length_m": m["min_tension_length"],
         "min_tension_below_3km_N": jnp.where(
             m["min_tension_below_3km"] < 0.1 * NONE, m["min_tension_below_3km"], jnp.nan
+        ),
+        "max_tension_below_3km_N": jnp.where(
+            m["max_tension_below_3km"] > -0.1 * NONE, m["max_tension_below_3km"], jnp.nan
         ),
         "slack_length_m": jnp.where(slack, o["L"], jnp.nan),
         "max_abs_alpha_minus_pi_rad": m["max_abs_alpha_minus_pi"],
@@ -295,6 +400,7 @@ def summary_to_json(result: Result) -> dict:
         "min_tension_length_m": s["min_tension_length_m"],
         "min_tension_below_3km_N": s["min_tension_below_3km_N"],
         "mean_tension_below_3km_N": s["mean_tension_below_3km_N"],
+        "max_tension_below_3km_N": s["max_tension_below_3km_N"],
         "slack_length_m": s["slack_length_m"],
         "max_abs_alpha_minus_pi_deg": deg(s["max_abs_alpha_minus_pi_rad"]),
         "max_abs_gamma_deg": deg(s["max_abs_gamma_rad"]),

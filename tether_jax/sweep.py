@@ -73,7 +73,8 @@ is not simulated and gets INVALID_INPUT with the validation message, and a faili
 diverging member never changes the others (but one that grinds to max_steps makes its
 chunk take that many steps).  Results go chunk by chunk to a `SweepStore`
 (`tether_jax.sweep_store`): Parquet parts plus a manifest, resumable after Ctrl-C or
-kill -9.
+kill -9.  A chunk too large for the memory is refused before any compute
+(`check_chunk_memory`).  `tether_jax.sweep_cluster` runs the same chunks as Dask tasks.
 """
 
 from __future__ import annotations
@@ -83,6 +84,7 @@ import enum
 import hashlib
 import json
 import math
+import os
 import signal
 import statistics
 import sys
@@ -99,10 +101,12 @@ import equinox as eqx
 import jax
 import numpy as np
 
+from .monitor import N_MONITOR
 from .options import ModelOptions
 from .params import Params
 from .scenarios import SCENARIOS, Scenario, get_scenario
 from .simulation import SolverConfig, Status, simulate_batch
+from .system import N_STATE
 
 COORDINATES = ("alpha", "gamma", "A1", "A2", "B1", "B2", "C1", "C2")
 MODES = ("absolute", "offset", "scale")
@@ -942,6 +946,118 @@ def devices_for(chunk: int):
     return devices, max(-(-chunk // n) * n, 2 * n)
 
 
+# ---- memory: reject a chunk larger than memory allows, before any compute -------------
+
+HISTORY_COLUMNS = 16  # theta, t, L, alpha - pi, gamma, A1..C2, T_alpha/gamma/c, 2 tensions
+HOST_WORDS_PER_SAMPLE = 256  # the row's numpy inputs (~70 leaves) and output columns (~45)
+MEMORY_SAFETY_FACTOR = 2  # headroom for XLA temporaries and buffers the count misses
+MEMORY_FRACTION = 0.5  # share of the available memory one chunk may claim
+
+
+class ChunkMemoryError(SweepSpecError):
+    """The chunk size needs more memory than is available; the message says how much."""
+
+
+def solver_stages(solver: SolverSpec) -> int:
+    """Number of stages of the Runge-Kutta method (Dopri8: 14, Dopri5 and Tsit5: 7)."""
+    return len(solver.config().solver.tableau.c) + 1
+
+
+def estimate_sample_bytes(solver: SolverSpec) -> int:
+    """A conservative estimate of the memory one member of a vmapped chunk needs [bytes].
+
+    Counted in float64 words, for an augmented state of n_y = 21 + 7 entries (the model's
+    state plus the running monitors) and s Runge-Kutta stages:
+
+    * per saved point (n_save of them): the SaveAt buffer, n_y + 1 values, twice (the
+      while loop's carry and its updated copy), and the 16 history columns with as many
+      temporaries again, twice: 2 (n_y + 1) + 4 x 16 = 122 words;
+    * per sample: 3 copies (carry, candidate step, selected) of the s + 3 stage-sized
+      vectors (the s stage derivatives, y0, y1 and the error estimate), n_y words each;
+      plus ~256 words of host-side inputs and output columns.
+
+    The sum is doubled (`MEMORY_SAFETY_FACTOR`).  Against XLA:CPU's own buffer assignment
+    (`compiled.memory_analysis()`: temporaries + arguments + outputs, per extra member of
+    a dopri8 batch) it is 2.5-3x too large: 16 kB measured vs 50 kB estimated at
+    n_save = 11, 325 kB vs 823 kB at n_save = 401, 1.6 MB vs 4.0 MB at n_save = 2001.
+    """
+    n_y = N_STATE + N_MONITOR
+    per_point = 2 * (n_y + 1) + 4 * HISTORY_COLUMNS
+    per_sample = 3 * (solver_stages(solver) + 3) * n_y + HOST_WORDS_PER_SAMPLE
+    return 8 * MEMORY_SAFETY_FACTOR * (solver.n_save * per_point + per_sample)
+
+
+def _meminfo(key: str) -> int | None:
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                name, _, rest = line.partition(":")
+                if name == key:
+                    return int(rest.split()[0]) * 1024  # kB
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def _cgroup_headroom() -> int | None:
+    """Bytes left under a cgroup v2 memory limit (containers), or None if unlimited."""
+    try:
+        limit = Path("/sys/fs/cgroup/memory.max").read_text().strip()
+        if limit == "max":
+            return None
+        used = int(Path("/sys/fs/cgroup/memory.current").read_text().strip())
+        return max(int(limit) - used, 0)
+    except (OSError, ValueError):
+        return None
+
+
+def available_memory() -> tuple[int, str]:
+    """(bytes, where the number comes from): MemAvailable of /proc/meminfo, else the
+    physical memory (sysconf), capped by what a cgroup v2 limit leaves."""
+    avail, source = _meminfo("MemAvailable"), "MemAvailable"
+    if avail is None:
+        avail = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+        source = "physical memory"
+    headroom = _cgroup_headroom()
+    if headroom is not None and headroom < avail:
+        avail, source = headroom, "cgroup memory.max headroom"
+    return int(avail), source
+
+
+def _bytes(n: float) -> str:
+    """`n` bytes in binary units, e.g. '10.1 GiB'."""
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
+        if abs(n) < 1024 or unit == "TiB":
+            return f"{n:.3g} {unit}"
+        n /= 1024
+    raise AssertionError("unreachable")
+
+
+def check_chunk_memory(chunk: int, solver: SolverSpec, *, rows: int | None = None,
+                       available: tuple[int, str] | None = None,
+                       fraction: float = MEMORY_FRACTION, where: str = "") -> int:  # fmt: skip
+    """Raise `ChunkMemoryError` when a chunk of `rows` members (the padded batch; default
+    `devices_for(chunk)`) would need more than `fraction` of the available memory
+    (default `available_memory()`) by `estimate_sample_bytes`.  Returns the estimate
+    [bytes].  `where` names the machine in the message (e.g. a Dask worker)."""
+    rows = devices_for(chunk)[1] if rows is None else rows
+    per = estimate_sample_bytes(solver)
+    avail, source = available_memory() if available is None else available
+    budget = int(fraction * avail)
+    need = rows * per
+    if need > budget:
+        padded = f" (padded to {rows} rows)" if rows != chunk else ""
+        fit = budget // per
+        advice = f"use a chunk of at most {fit}" if fit >= 1 else "free memory first"
+        raise ChunkMemoryError(
+            f"chunk {chunk}{padded} is larger than memory allows: about {per:,} bytes per "
+            f"sample (estimated for n_save={solver.n_save}, {solver.name}) x {rows:,} = "
+            f"{_bytes(need)}, but {_bytes(budget)} may be used ({fraction:.0%} of "
+            f"{_bytes(avail)} {source}{' on ' + where if where else ''}); {advice}"
+        )
+    return need
+
+
 def run_chunk(spec: SweepSpec, indices, *, chunk: int | None = None, base=None) -> dict:
     """Simulate the samples `indices` as one padded batch of `chunk` rows (default: the
     spec's chunk, rounded up to a multiple of the device count).  Returns columns
@@ -983,6 +1099,7 @@ def run_samples(spec: SweepSpec, indices=None, *, chunk: int | None = None,
     Returns the concatenated columns of `run_chunk`."""
     indices = np.arange(spec.samples) if indices is None else _indices(indices)
     chunk = spec.chunk if chunk is None else chunk
+    check_chunk_memory(chunk, spec.solver)
     base = base_inputs(spec)
     parts = []
     bar = _progress(len(indices), 0, progress, spec.scenario)
@@ -1031,8 +1148,10 @@ class _StopRequest:
 
 @dataclass
 class SweepRun:
-    """What `run_sweep` did: the store, how many samples it holds, how many this call
-    computed, in how many chunks, the time spent computing, and the status counts."""
+    """What `run_sweep` (or `sweep_cluster.run_sweep_cluster`) did: the store, how many
+    samples it holds, how many this call computed, in how many chunks, the time spent
+    computing (on a cluster: wall time from the first submission to the last commit),
+    and the status counts."""
 
     path: Path
     samples: int
@@ -1043,10 +1162,40 @@ class SweepRun:
     status_counts: dict[str, int]
     devices: int
     chunk: int
+    workers: int = 0  # Dask workers (0: the embedded, in-process run)
+    cluster: str | None = None  # the Dask scheduler's address, or None
 
     @property
     def rate(self) -> float:
         return self.computed / self.seconds if self.seconds > 0 else float("nan")
+
+
+def with_overrides(spec: SweepSpec, *, samples: int | None = None,
+                   chunk: int | None = None) -> SweepSpec:  # fmt: skip
+    """`spec` with `samples`/`chunk` replaced where given (validated)."""
+    changes = {k: v for k, v in (("samples", samples), ("chunk", chunk)) if v is not None}
+    if not changes:
+        return spec
+    try:
+        return dataclasses.replace(spec, **changes)
+    except SweepSpecError as e:
+        raise SweepSpecError(f"{e} (command-line override)") from None
+
+
+def todo_samples(spec: SweepSpec, done: np.ndarray) -> np.ndarray:
+    """The sample indices of `spec` not in `done` (sorted)."""
+    return np.setdiff1d(np.arange(spec.samples, dtype=np.int64), done)
+
+
+def status_counts() -> dict[str, int]:
+    """A zero count per `SampleStatus` name."""
+    return {s.name.lower(): 0 for s in SampleStatus}
+
+
+def count_statuses(counts: dict[str, int], status) -> None:
+    """Add a chunk's status column to `counts` (in place)."""
+    for st in status:
+        counts[SampleStatus(int(st)).name.lower()] += 1
 
 
 def run_sweep(spec: SweepSpec, out, *, samples: int | None = None, chunk: int | None = None,
@@ -1055,8 +1204,9 @@ def run_sweep(spec: SweepSpec, out, *, samples: int | None = None, chunk: int | 
     """Run (or resume) a sweep into the store at `out`.
 
     Everything is validated before any compute: the spec (and the `samples`/`chunk`
-    overrides), and the store, which must be new, empty, or hold this same sweep (same
-    `spec.identity()`); otherwise `SweepSpecError`/`StoreError` and nothing is touched.
+    overrides), the chunk's memory (`check_chunk_memory`: `ChunkMemoryError`), and the
+    store, which must be new, empty, or hold this same sweep (same `spec.identity()`);
+    otherwise `SweepSpecError`/`StoreError` and nothing is touched.
     Samples already in the store are skipped; the rest run in chunks, each committed
     atomically.  The first Ctrl-C (SIGINT, in the main thread) lets the chunk in flight
     finish and be committed, then raises KeyboardInterrupt; a second one aborts that chunk;
@@ -1065,23 +1215,15 @@ def run_sweep(spec: SweepSpec, out, *, samples: int | None = None, chunk: int | 
     """
     from . import sweep_store
 
-    changes = {}
-    if samples is not None:
-        changes["samples"] = samples
-    if chunk is not None:
-        changes["chunk"] = chunk
-    if changes:
-        try:
-            spec = dataclasses.replace(spec, **changes)
-        except SweepSpecError as e:
-            raise SweepSpecError(f"{e} (command-line override)") from None
+    spec = with_overrides(spec, samples=samples, chunk=chunk)
+    devices, size = devices_for(spec.chunk)
+    check_chunk_memory(spec.chunk, spec.solver, rows=size)
     base = base_inputs(spec)
     store = sweep_store.SweepStore.create_or_resume(out, spec)
     try:
         done = store.done_samples()
-        todo = np.setdiff1d(np.arange(spec.samples, dtype=np.int64), done)
-        devices, size = devices_for(spec.chunk)
-        counts = {s.name.lower(): 0 for s in SampleStatus}
+        todo = todo_samples(spec, done)
+        counts = status_counts()
         bar = _progress(spec.samples, int(np.sum(done < spec.samples)), progress,
                         spec.scenario)  # fmt: skip
         seconds, n_chunks = 0.0, 0
@@ -1096,8 +1238,7 @@ def run_sweep(spec: SweepSpec, out, *, samples: int | None = None, chunk: int | 
                 seconds += time.perf_counter() - t0
                 name = store.commit(cols, spec)
                 n_chunks += 1
-                for st in cols["status"]:
-                    counts[SampleStatus(int(st)).name.lower()] += 1
+                count_statuses(counts, cols["status"])
                 bar.update(len(idx))
                 bar.set_postfix({_SHORT[k]: v for k, v in counts.items() if v}, refresh=False)
                 if on_chunk is not None:

@@ -2,8 +2,9 @@
 
 `add_commands(subparsers)` registers both on the `add_subparsers()` object of the main
 parser.  Bad input raises `ValueError` subclasses (spec, store, report errors), which the
-main entry point prints as one line with exit code 2; Ctrl-C leaves every committed
-chunk in the store and the same command resumes.
+main entry point prints as one line with exit code 2; a chunk failing on a Dask cluster
+(`--cluster`) is one line with exit code 1.  Ctrl-C leaves every committed chunk in the
+store and the same command resumes.
 """
 
 from __future__ import annotations
@@ -20,7 +21,32 @@ def default_out(spec_path) -> Path:
     return Path("out") / "sweeps" / Path(spec_path).stem
 
 
+def _run(spec, out, args):
+    """The embedded run, or the Dask one with --cluster (imported only then); None when a
+    chunk failed on the cluster (printed as one line)."""
+    from . import sweep
+
+    if args.cluster is None:
+        return sweep.run_sweep(spec, out, samples=args.samples, chunk=args.chunk,
+                               progress=args.progress)  # fmt: skip
+    from . import sweep_cluster
+
+    if args.cluster == sweep_cluster.LOCAL:  # the workers share this machine's memory
+        s = sweep.with_overrides(spec, samples=args.samples, chunk=args.chunk)
+        sweep.check_chunk_memory(s.chunk, s.solver, rows=max(s.chunk, 2))
+    try:
+        with sweep_cluster.connect(args.cluster) as client:
+            return sweep_cluster.run_sweep_cluster(spec, out, client, samples=args.samples,
+                                                   chunk=args.chunk, progress=args.progress)
+    except sweep_cluster.ChunkFailedError as e:  # a runtime failure, not bad input
+        print(f"tether-jax: error: {e}", file=sys.stderr)
+        return None
+
+
 def cmd_sweep(args) -> int:
+    if args.cluster is not None and args.cpu_devices is not None:
+        raise ValueError("--cpu-devices applies to the embedded run; with --cluster each "
+                         "worker uses its own devices")  # fmt: skip
     if args.cpu_devices is not None:
         import jax
 
@@ -30,17 +56,18 @@ def cmd_sweep(args) -> int:
             raise ValueError("--cpu-devices must be given before JAX starts; set "
                              "XLA_FLAGS=--xla_force_host_platform_device_count=N "
                              "instead") from None  # fmt: skip
-    from .sweep import load_spec, run_sweep
+    from .sweep import load_spec
 
     spec = load_spec(args.spec)
     out = Path(args.out) if args.out else default_out(args.spec)
     try:
-        run = run_sweep(spec, out, samples=args.samples, chunk=args.chunk,
-                        progress=args.progress)  # fmt: skip
+        run = _run(spec, out, args)
     except KeyboardInterrupt:
         print(f"tether-jax: sweep interrupted; committed chunks are kept in {out}/ and "
               f"the same command resumes", file=sys.stderr)  # fmt: skip
         raise
+    if run is None:  # a chunk failed on the cluster (reported)
+        return 1
     result = {
         "store": str(run.path),
         "samples": run.samples,
@@ -49,6 +76,8 @@ def cmd_sweep(args) -> int:
         "chunks": run.chunks,
         "chunk": run.chunk,
         "devices": run.devices,
+        "workers": run.workers,
+        "cluster": run.cluster,
         "seconds": round(run.seconds, 3),
         "samples_per_second": None if run.computed == 0 else round(run.rate, 4),
         "status_counts": run.status_counts,
@@ -57,10 +86,13 @@ def cmd_sweep(args) -> int:
         print(json.dumps(result))
     else:
         counts = ", ".join(f"{k} {v}" for k, v in run.status_counts.items() if v) or "none"
+        where = f"{run.devices} device(s)"
+        if run.cluster is not None:
+            where += f" of {run.workers} Dask worker(s) at {run.cluster}"
         print(
             f"sweep {spec.scenario}: {run.samples} samples in {run.path}/ "
             f"({run.done_before} already there, {run.computed} computed in {run.chunks} "
-            f"chunk(s) of {run.chunk} on {run.devices} device(s), {run.seconds:.1f} s)"
+            f"chunk(s) of {run.chunk} on {where}, {run.seconds:.1f} s)"
         )
         print(f"  this run: {counts}")
         print(f"  report: tether-jax report {run.path}")
@@ -113,6 +145,13 @@ def add_commands(subparsers) -> None:
         default=None,
         dest="cpu_devices",
         help="split the CPU into N JAX devices and shard each chunk over them",
+    )
+    s.add_argument(
+        "--cluster",
+        default=None,
+        metavar="ADDRESS|local",
+        help="run the chunks as Dask tasks: 'local' starts 2 worker processes here, an "
+        "address (tcp://host:8786) joins a running scheduler (needs the 'cluster' extra)",
     )
     s.add_argument(
         "--no-progress", action="store_false", dest="progress", help="hide the progress bar"

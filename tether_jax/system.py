@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 
 from .control import Gains, ThrustLimit, control_forces, nondimensional_thrusts
-from .dynamics import end_strains, mass_and_bias, residual, solve_unrolled
+from .dynamics import end_strains, kelvin_voigt_forces, mass_and_bias, residual, solve_unrolled
 from .environment import aerodynamic_forces
 from .measurements import SensorNoise, measured_state
 from .options import ModelOptions
@@ -40,13 +40,23 @@ class Control(eqx.Module):
     measured: if True, the laws are fed the state reconstructed from the sensors of
     Eqs. 19-20 (bowing angles, range, rotations and their rates; `measurements.py`),
     optionally corrupted by `noise` (seeded, smooth Gaussian noise and bias per
-    sensor) instead of the true state."""
+    sensor) instead of the true state.
+
+    gate_width: None (default) switches the thrusters on at L = L_on exactly (the
+    paper); a positive width w [m] replaces that step by the logistic
+    1 / (1 + exp((L - L_on) / w)), so that the loss is differentiable in L_on and
+    across the switch (gradient-based tuning)."""
 
     gains: Gains
     L_on: float = 1e12  # thrusters fire for L <= L_on [m] (Fig. 2: always; Figs. 3/4: 20 km)
     limit: ThrustLimit = ThrustLimit()
     measured: bool = eqx.field(static=True, default=False)
     noise: SensorNoise | None = None
+    gate_width: float | None = eqx.field(static=True, default=None)
+
+    def __check_init__(self):
+        if self.gate_width is not None and not self.gate_width > 0:
+            raise ValueError(f"Control.gate_width must be None or > 0 m, got {self.gate_width!r}")
 
 
 class System(eqx.Module):
@@ -66,68 +76,143 @@ def length(p: Params, eta):
     return p.L_initial * jnp.exp(eta)
 
 
-def thrusts(sys: System, theta, y):
-    """Applied thrusts (T_alpha, T_gamma, T_c) [N] after saturation and gating."""
+class Context(eqx.Module):
+    """Per-evaluation quantities shared by the stages of the vector field."""
+
+    orbit: Any
+    L: jax.Array
+    nd: Any
+    eta_p: jax.Array
+    scale: jax.Array  # m_s L thetadot^2 [N], the unit of the nondimensional forces (Eq. 9)
+
+
+def context(sys: System, theta, q, qd, eta) -> Context:
     p = sys.params
-    q, qd, eta = unpack(y)
     orbit = orbit_at(p, theta)
     L = length(p, eta)
     nd = nd_groups(p, L, orbit.thetadot, orbit.F, orbit.G)
     eta_p = sys.schedule.eta_prime(p, theta, q, qd, eta)
-    return _thrusts(sys, theta, q, qd, eta_p, nd, L, orbit.thetadot)
+    return Context(orbit, L, nd, eta_p, force_scale(p, L, orbit.thetadot))
 
 
-def _thrusts(sys, theta, q, qd, eta_p, nd, L, thetadot):
-    p = sys.params
+def thrusts(sys: System, theta, y):
+    """Applied thrusts (T_alpha, T_gamma, T_c) [N] after saturation and gating.
+
+    In the quasi-static longitudinal model: their averages over the fast mode's phase."""
+    return state_and_thrusts(sys, theta, y)[4]
+
+
+def raw_thrusts(sys: System, theta, q, qd, ctx: Context):
+    """Thrusts [N] of Eqs. 13, 15, 16 before saturation and gating."""
     ctl = sys.control
     if ctl.measured:  # Eqs. 19-20: the laws see the sensors' reconstruction
-        q, qd = measured_state(q, qd, L, eta_p, theta, ctl.noise)
-    T_nd = nondimensional_thrusts(ctl.gains, q, qd, eta_p, nd.nu, jnp.sqrt(nd.omega_c2), L)
-    T = ctl.limit(T_nd * force_scale(p, L, thetadot), p.thrust_limit)
-    return jnp.where(L <= ctl.L_on, T, 0.0)
+        q, qd = measured_state(q, qd, ctx.L, ctx.eta_p, theta, ctl.noise)
+    omega_c = jnp.sqrt(ctx.nd.omega_c2)
+    T_nd = nondimensional_thrusts(ctl.gains, q, qd, ctx.eta_p, ctx.nd.nu, omega_c, ctx.L)
+    return T_nd * ctx.scale
+
+
+def apply_limit(sys: System, ctx: Context, T):
+    """Saturation at +-T_max and the switch-on at L_on (hard, or logistic of width
+    `gate_width`)."""
+    ctl = sys.control
+    T = ctl.limit(T, sys.params.thrust_limit)
+    if ctl.gate_width is None:
+        return jnp.where(ctx.L <= ctl.L_on, T, 0.0)
+    return T * jax.nn.sigmoid((ctl.L_on - ctx.L) / ctl.gate_width)
+
+
+def kelvin_voigt(sys: System, ctx: Context, q, qd):
+    """Material-damping generalized forces (0 unless `ModelOptions.kelvin_voigt`)."""
+    if not sys.options.kelvin_voigt:
+        return 0.0
+    tau_theta = sys.params.kv_retardation_time * ctx.orbit.thetadot  # d/dt = thetadot d/dtheta
+    return kelvin_voigt_forces(q, qd, ctx.nd, tau_theta)
 
 
 def vector_field(theta, y, sys: System):
-    """dy/dtheta for the full nonlinear model (A1-A8) with control and drag."""
+    """dy/dtheta for the nonlinear model (A1-A8) with control and drag.
+
+    `ModelOptions.longitudinal` selects the full model or the quasi-static treatment of
+    the fast longitudinal mode (`fast_mode.vector_field`)."""
+    if sys.options.longitudinal == "quasi_static":
+        from .fast_mode import vector_field as reduced
+
+        return reduced(theta, y, sys)
     p, opt = sys.params, sys.options
     q, qd, eta = unpack(y)
-    orbit = orbit_at(p, theta)
-    L = length(p, eta)
-    nd = nd_groups(p, L, orbit.thetadot, orbit.F, orbit.G)
-    eta_p = sys.schedule.eta_prime(p, theta, q, qd, eta)
+    ctx = context(sys, theta, q, qd, eta)
+    T = apply_limit(sys, ctx, raw_thrusts(sys, theta, q, qd, ctx))
+    forces = control_forces(T, q, ctx.scale)  # S, Eq. 8
+    forces = forces + aerodynamic_forces(p, ctx.orbit, theta, q, qd, ctx.eta_p, ctx.L, opt)  # P
+    forces = forces - kelvin_voigt(sys, ctx, q, qd)
+    r = acceleration_residual(sys, theta, q, qd, eta, ctx, forces)
+    M, r0 = mass_and_bias(r, dtype=y.dtype)
+    qdd = solve_unrolled(M, -r0)
+    dt_dtheta = 1.0 / ctx.orbit.thetadot
+    return jnp.concatenate(
+        [qd, qdd, jnp.stack([ctx.eta_p, dt_dtheta]), jnp.abs(T) * dt_dtheta]
+    )
 
-    T = _thrusts(sys, theta, q, qd, eta_p, nd, L, orbit.thetadot)
-    forces = control_forces(T, q, force_scale(p, L, orbit.thetadot))  # S, Eq. 8
-    forces = forces + aerodynamic_forces(p, orbit, theta, q, qd, eta_p, L, opt)  # P
+
+def acceleration_residual(sys: System, theta, q, qd, eta, ctx: Context, forces):
+    """q'' -> residual of A1-A8 at this state, eta'' taken exactly along the trajectory."""
+    p = sys.params
 
     def eta_pp(qdd):
         # eta'' = d/dtheta eta'(theta, q, q', eta), exact (affine in q'')
         f = lambda th, a, b, e: sys.schedule.eta_prime(p, th, a, b, e)  # noqa: E731
-        return jax.jvp(f, (theta, q, qd, eta), (jnp.ones_like(theta), qd, qdd, eta_p))[1]
+        return jax.jvp(f, (theta, q, qd, eta), (jnp.ones_like(theta), qd, qdd, ctx.eta_p))[1]
 
     def r(qdd):
-        return residual(qdd, eta_pp(qdd), q, qd, eta_p, nd, forces, opt)
+        return residual(qdd, eta_pp(qdd), q, qd, ctx.eta_p, ctx.nd, forces, sys.options)
 
-    M, r0 = mass_and_bias(r, dtype=y.dtype)
-    qdd = solve_unrolled(M, -r0)
-    dt_dtheta = 1.0 / orbit.thetadot
-    return jnp.concatenate([qd, qdd, jnp.stack([eta_p, dt_dtheta]), jnp.abs(T) * dt_dtheta])
+    return r
+
+
+def physical_state(sys: System, theta, y):
+    """(q, q', eta, swing) with q the generalized coordinates the user reads.
+
+    Full model: y itself and zero swing.  Quasi-static model: C2 is the slaved
+    (quasi-static) value and C2' = 0, and `swing` (2,) holds the amplitude of the
+    fast-mode strain oscillation at the shuttle and subsatellite ends."""
+    return state_and_thrusts(sys, theta, y)[:4]
+
+
+def state_and_thrusts(sys: System, theta, y):
+    """(q, q', eta, swing, T): `physical_state` and `thrusts` from one evaluation."""
+    if sys.options.longitudinal == "quasi_static":
+        from .fast_mode import state_and_thrusts as reduced
+
+        return reduced(sys, theta, y)
+    q, qd, eta = unpack(y)
+    ctx = context(sys, theta, q, qd, eta)
+    T = apply_limit(sys, ctx, raw_thrusts(sys, theta, q, qd, ctx))
+    return q, qd, eta, jnp.zeros((2,), y.dtype), T
 
 
 def outputs(sys: System, theta, y):
-    """User-facing quantities at one instant (SI): dict of scalars."""
+    """User-facing quantities at one instant (SI): dict of scalars.  The tensions are
+    the instantaneous ones (full model) or the slow, mean ones (quasi-static model; the
+    fast-mode swing about them is in `physical_state`)."""
+    return outputs_and_q(sys, theta, y)[0]
+
+
+def outputs_and_q(sys: System, theta, y):
+    """(`outputs`, q) from one evaluation."""
     p = sys.params
-    q, qd, eta = unpack(y)
+    q, qd, eta, swing, T = state_and_thrusts(sys, theta, y)
     eps0, eps1 = end_strains(q)
-    T = thrusts(sys, theta, y)
     return {
         "L": length(p, eta),
         "tension_shuttle": p.EA * eps0,
         "tension_subsatellite": p.EA * eps1,
+        "tension_swing_shuttle": p.EA * swing[0],
+        "tension_swing_subsatellite": p.EA * swing[1],
         "T_alpha": T[0],
         "T_gamma": T[1],
         "T_c": T[2],
-    }
+    }, q
 
 
 def initial_state(q0, qd0=None, dtype=jnp.float64):
