@@ -226,9 +226,11 @@ def test_resume_refuses_a_checkpoint_of_another_run(short_case, tmp_path):
     path.write_text(json.dumps({"format": tu.CHECKPOINT_FORMAT, "identity": {"spec_hash": "x"},
                                 "history": [], "iteration": 0}))  # fmt: skip
     with pytest.raises(ValueError, match="different tuning run"):
-        tu.tune(spec, fields=FIELDS, train=2, checkpoint=path, resume=True, progress=False)
+        tu.tune(spec, fields=FIELDS, train=2, checkpoint=path, resume=True, progress=False,
+                config=config(1e-6))  # fmt: skip
     with pytest.raises(ValueError, match="checkpoint exists"):
-        tu.tune(spec, fields=FIELDS, train=2, checkpoint=path, progress=False)
+        tu.tune(spec, fields=FIELDS, train=2, checkpoint=path, progress=False,
+                config=config(1e-6))  # fmt: skip
 
 
 # ---- objective pieces, region, projection -------------------------------------------------
