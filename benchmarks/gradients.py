@@ -126,6 +126,7 @@ def _measure_one(adjoint, batch_size, L_final, repeat, checkpoints, simulate):
         run = lambda: tj.simulate_batch(params, scenario, batch_scenario=True).status  # noqa: E731
         jax.block_until_ready(run())
         row["simulate_s"] = _best(run, repeat)
+    row["measured"] = time.strftime("%Y-%m-%d %H:%M")
     print(json.dumps(row), flush=True)
     return row
 
@@ -144,6 +145,9 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--out", default=str(OUT))
+    ap.add_argument("--update", nargs="+", default=None, metavar="ADJOINT,BATCH,CKPTS",
+                    help="re-measure only these programs (e.g. checkpoint,1,none) and "
+                         "replace their rows in the existing results file")
     ap.add_argument("--program", default=None, help=argparse.SUPPRESS)  # child process
     ap.add_argument("--lengths", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -159,6 +163,14 @@ def main(argv=None) -> int:
                 ("forward", 1, "none", full), ("direct", 1, "none", short),
                 ("backsolve", 1, "none", short)]
     rows = []
+    if args.update:
+        old = json.loads(Path(args.out).read_text())["rows"]
+        wanted = {tuple(u.split(",")) for u in args.update}
+        plan = [p for p in plan if (p[0], str(p[1]), p[2]) in wanted]
+        key = lambda r: (r["adjoint"].split(" ")[0], str(r["batch"]),  # noqa: E731
+                         r["adjoint"].split("(")[1].split(" ")[0] if "(" in r["adjoint"]
+                         else "none")  # fmt: skip
+        rows = [r for r in old if key(r) not in wanted]
     for adjoint, b, ck, lengths in plan:  # one process per program: clean memory peaks
         repeat = 1 if adjoint == "backsolve" else args.repeat  # minutes per run
         cmd = [sys.executable, __file__, "--program", f"{adjoint},{b},{ck}", "--lengths",

@@ -212,3 +212,4 @@ def test_quasi_static_batch_equals_single_runs(fig4_qs):
                                    rtol=2e-5)  # fmt: skip
     a, b = (float(batch.summary["impulse_total_Ns"][i]) for i in (0, 1))
     assert abs(a - b) / a > 1e-3  # the members really differ
+

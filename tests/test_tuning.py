@@ -392,9 +392,9 @@ def test_gradient_through_the_slack_event_matches_finite_differences():
     cfg = tu.GradConfig(rtol=1e-9, atol=1e-11)
 
     def loss(z):
-        s = tu.smooth_scenario(sc, None, None)
-        s = eqx.tree_at(lambda t: (t.control.gains.K_c, t.control.gains.K_0.const), s,
-                        (5.0 * (1 + z[0]), 2.0 * (1 + z[1])))  # fmt: skip
+        # (the alpha thruster saturates deeply here: K_0 has no gradient to speak of)
+        s = eqx.tree_at(lambda t: (t.control.gains.K_c, t.control.gains.K_gamma.const), sc,
+                        (1.0 * (1 + z[0]), 2.0 * (1 + z[1])))  # fmt: skip
         return tu.case_loss(p, s, OBJECTIVE, cfg)
 
     f = eqx.filter_jit(loss)
@@ -402,8 +402,8 @@ def test_gradient_through_the_slack_event_matches_finite_differences():
     assert bool(m["slack"]) and float(m["s_end"]) < 0.2 * float(m["s_final"])
     assert float(terms["incomplete"]) > 0
     g = jax.jit(jax.grad(lambda z: loss(z)[0]))(jnp.zeros(2))
-    assert np.all(np.isfinite(np.asarray(g)))
-    h = 1e-4
+    assert np.all(np.isfinite(np.asarray(g))) and np.all(np.asarray(g) != 0.0)
+    h = 1e-2  # the loss (~15) carries ~1e-8 of solver noise: h = 1e-4 would amplify it
     for i in range(2):
         e = jnp.zeros(2).at[i].set(h)
         fd = (float(f(e)[0]) - float(f(-e)[0])) / (2 * h)

@@ -393,8 +393,9 @@ differentiation of the affine residual, then eliminated) is differentiated by th
 implicit function theorem (`full_vector_field`, `GradConfig.implicit_solve`): one JVP of
 the residual at the solution and one solve with the same matrix, instead of
 differentiating through the assembly and the elimination. Same numbers to rounding
-(tested); the VJP of the vector field becomes ~10x cheaper, and this is what brings
-the gradient near the forward cost.
+(tested); the VJP of the vector field becomes ~10x cheaper (measured 4.8 against 42-110
+us per evaluation in a batch of 1000), which took the gradient of a Fig. 4 solve from
+~20x to ~5x the forward cost in batches.
 
 Adjoints (`GradConfig.adjoint`):
 
@@ -471,7 +472,8 @@ _ADJOINT_ROWS = (
      "O(steps); recomputation grows once the steps outnumber the checkpoints",
      "many parameters (cost independent of their number): gain tuning"),
     ("`forward`", "`ForwardMode` + `jax.jacfwd`: one tangent per tuned field",
-     "O(1) in the steps", "a handful of parameters (e.g. 1-3 schedule fields)"),
+     "O(1) in the steps", "a handful of fields (e.g. schedule parameters only): its cost "
+     "grows with their number (~8x the forward solve with 23 fields)"),
     ("`direct`", "`DirectAdjoint`", "O(max_steps)", "only when forward and reverse mode are "
      "both needed; the slowest here"),
     ("`backsolve`", "`BacksolveAdjoint`: adjoint ODE solved backwards", "O(1)",
@@ -490,17 +492,32 @@ def _bench_section(path: Path) -> str:
              "| adjoint | batch | L_final [m] | steps | forward [s] | gradient [s] | "
              "gradient / forward | simulate_batch [s] | peak RSS forward / gradient [MiB] |",
              "|---|---|---|---|---|---|---|---|---|"]
-    for r in b["rows"]:
+    order = {"checkpoint": 0, "forward": 1, "direct": 2, "backsolve": 3}
+    rows = sorted(b["rows"], key=lambda r: (order.get(r["adjoint"].split(" ")[0], 9),
+                                            r["adjoint"], r["batch"], -r.get("L_final_m", 0)))
+    for r in rows:
         if "error" in r:
             lines.append(f"| {r['adjoint']} | {r['batch']} | failed: "
                          f"{_cell(r['error'][-120:])} | | | | | | |")
             continue
         mem = (f"{_f(r.get('peak_rss_forward_mib'), '.0f')} / "
                f"{_f(r.get('peak_rss_gradient_mib'), '.0f')}")
+        ok = " ✓" if r.get("ratio") is not None and r["ratio"] <= 5.0 else ""
         lines.append(f"| {r['adjoint']} | {r['batch']} | {r['L_final_m']:.0f} | {r['steps']} | "
                      f"{_f(r.get('forward_s'), '.3g')} | {_f(r.get('gradient_s'), '.3g')} | "
-                     f"{_f(r.get('ratio'), '.1f')} | {_f(r.get('simulate_s'), '.3g')} | "
+                     f"{_f(r.get('ratio'), '.1f')}{ok} | {_f(r.get('simulate_s'), '.3g')} | "
                      f"{mem} |")
+    met = [r for r in b["rows"] if r.get("ratio") is not None and r["ratio"] <= 5.0]
+    lines += ["", "Target gradient <= 5x forward (✓ above): met by "
+              + (", ".join(f"`{r['adjoint']}` at batch {r['batch']} ({r['ratio']:.1f}x, "
+                           f"{r['steps']} steps)" for r in met) or "no row")
+              + ". Rows without a `measured` time in the JSON (`checkpoint (100 ckpts)`, "
+              "`direct`, `backsolve`) were taken while other heavy jobs shared the 2 "
+              "cores (the batch-1 `checkpoint` program read 14.5-18x then, 5.2-5.6x on "
+              "the quieter machine): read them as upper bounds of their ratios. "
+              "Forward mode (one tangent per field) costs ~8x with 23 fields and "
+              "would win with a handful. `backsolve` diverges (its gradient norm is "
+              "~1e14 against ~2 for the others)."]
     for note in b.get("notes", []):
         lines += ["", note]
     return "\n".join(lines) + "\n\n"
@@ -522,6 +539,14 @@ _ROWS = (
 )
 
 
+def _smoothing(cfg: dict) -> str:
+    clip = cfg.get("clip_sharpness")
+    gate = cfg.get("gate_width")
+    a = "the hard clip" if clip is None else f"the smooth clip (sharpness {clip:g})"
+    b = "the paper's switch-on step" if gate is None else f"a {gate:g} m switch-on ramp"
+    return f"{a} and {b}"
+
+
 def _scenario_section(scenario: str, s: dict | None, figures: Path, report: Path) -> str:
     title = {"fig4": "Fig. 4 (mixed strategy)", "fig2": "Fig. 2 (thrusters alone)"}[scenario]
     if s is None:
@@ -538,8 +563,8 @@ def _scenario_section(scenario: str, s: dict | None, figures: Path, report: Path
     out = [f"## Result: {title}", "",
            f"Spec `{st['spec']}`; {st['train']} training cases (indices 0-{st['train'] - 1}), "
            f"{st['iterations']} iterations, peak learning rate {st['learning_rate']}, training "
-           f"solve Dopri8 rtol {st['train_rtol']:g} / atol {st['train_atol']:g} with the smooth "
-           f"clip and switch-on; held-out: {p['cases']} dispersed cases (indices "
+           f"solve Dopri8 rtol {st['train_rtol']:g} / atol {st['train_atol']:g} with "
+           f"{_smoothing(s.get('config', {}))}; held-out: {p['cases']} dispersed cases (indices "
            f"1,000,000-{1_000_000 + p['cases'] - 1}), the paper's hard clip and the default "
            f"`SolverConfig` (Dopri8, rtol 1e-6, atol 1e-8). Training took "
            f"{s['train_seconds']:.0f} s, the held-out runs {s['holdout_seconds']:.0f} s "
