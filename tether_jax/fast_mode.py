@@ -42,7 +42,7 @@ import jax
 import jax.numpy as jnp
 
 from .control import control_forces
-from .dynamics import C1, C2, end_strains, lu_solve_unrolled, lu_unrolled, mass_and_bias
+from .dynamics import C1, C2, lu_solve_unrolled, lu_unrolled, mass_and_bias
 from .environment import aerodynamic_forces
 from .system import (
     QD,
@@ -232,7 +232,6 @@ def reduce_initial_state(sys: System, y0, theta=0.0):
 __all__ = [
     "N_PHASE",
     "amplitude",
-    "end_strains",
     "fast_mode",
     "longitudinal_block",
     "frequency_ratio",

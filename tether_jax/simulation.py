@@ -333,6 +333,7 @@ def simulate(params: Params, scenario: Scenario, *, config: SolverConfig | None 
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be a tether_jax.Scenario, got {type(scenario).__name__}")
     cfg = _config(config, overrides)
+    params, scenario, cfg = _float_leaves_as_arrays(params, scenario, cfg)
     status, summary, hist, y_end, stats = _solve_jit(params, scenario, cfg)
     return Result(status=status, summary=summary, history=hist, final_state=y_end, stats=stats)
 
@@ -350,6 +351,7 @@ def simulate_batch(params: Params, scenario: Scenario, *, batch_params: bool = T
     a failing member never raises or spoils the others (adaptive steps run in lockstep,
     so the batch costs about N x the slowest member)."""
     cfg = _config(config, overrides)
+    params, scenario, cfg = _float_leaves_as_arrays(params, scenario, cfg)
     p_axis = 0 if batch_params else None
     s_axis = 0 if batch_scenario else None
     fn = _batched(p_axis, s_axis)
@@ -365,6 +367,15 @@ def _batched(p_axis, s_axis):
 
 
 _BATCHED: dict = {}
+
+
+def _float_leaves_as_arrays(*trees):
+    """Python-float leaves -> float64 arrays: `eqx.filter_jit` treats Python floats as
+    static, so without this every new parameter value, gain or tolerance recompiles."""
+    def conv(x):
+        return jnp.asarray(x, dtype=jnp.float64) if isinstance(x, float) else x
+
+    return jax.tree.map(conv, trees)
 
 
 def _config(config, overrides) -> SolverConfig:
