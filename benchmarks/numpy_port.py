@@ -188,7 +188,10 @@ class Schedule:
 def _check_options(options) -> None:
     """Only the default model is ported (slack_criterion only moves the event)."""
     default = ModelOptions(slack_criterion=options.slack_criterion)
-    if options != default:
+    # the static fields (quasi_static_ratio is an array leaf and only acts with
+    # longitudinal="quasi_static", which is compared here)
+    static = [f for f in default.__dataclass_fields__ if f != "quasi_static_ratio"]
+    if any(getattr(options, f) != getattr(default, f) for f in static):
         raise NotImplementedError(f"numpy_port: only the default ModelOptions are ported, "
                                   f"got {options}")  # fmt: skip
 

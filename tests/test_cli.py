@@ -78,3 +78,20 @@ def test_modes_json(capsys):
     assert out["tension_N"]["shuttle"] == pytest.approx(
         3 * 170 * w2 * L + 1.5 * rho_t * w2 * L**2, rel=1e-3
     )
+
+
+def test_importing_the_package_does_not_start_jax():
+    """`--cpu-devices N` (sweep, tune) sets jax_num_cpu_devices, which JAX accepts only
+    before its backend starts: no module may create a JAX array at import time."""
+    code = (
+        "import importlib, pkgutil, tether_jax\n"
+        "for m in pkgutil.iter_modules(tether_jax.__path__):\n"
+        "    importlib.import_module('tether_jax.' + m.name)\n"
+        "from jax._src import xla_bridge\n"
+        "assert not xla_bridge._backends, 'a JAX backend started at import'\n"
+        "import jax\n"
+        "jax.config.update('jax_num_cpu_devices', 2)\n"
+        "assert len(jax.devices()) == 2\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]

@@ -81,6 +81,25 @@ def test_slack_event_stops_the_run():
     assert min(float(eps[0]), float(eps[1])) == pytest.approx(0.0, abs=1e-9)
 
 
+@pytest.mark.slow
+def test_slack_with_a_failed_event_root_find_is_slack():
+    """Sample 12 of examples/sweeps/fig2-dispersions.toml goes slack near 850 m while
+    the end tension oscillates with the C2 mode; the slack event's Newton root find
+    does not converge there (diffrax: nonlinear_max_steps_reached).  The sign change
+    was detected over the last step and Newton's iterates are clipped to that step, so
+    the run is SLACK (it used to be reported as SOLVER_FAILURE), at the length the
+    quasi-static model finds within 10 %."""
+    from tether_jax import sweep
+
+    spec = sweep.load_spec("examples/sweeps/fig2-dispersions.toml")
+    p, sc = sweep.sample_inputs(spec, 12)
+    r = tj.simulate(p, sc)
+    assert int(r.status) == tj.Status.SLACK
+    L = float(r.summary["slack_length_m"])
+    assert L == pytest.approx(851.0, rel=0.1)  # QS sweep of this sample: 851 m
+    assert float(r.summary["min_tension_N"]) < 0.01
+
+
 def test_unknown_solver_option_is_rejected(short_params):
     with pytest.raises(TypeError, match="rtoll"):
         tj.simulate(short_params, tj.get_scenario("fig2"), rtoll=1e-3)

@@ -199,17 +199,20 @@ def test_quasi_static_batch_equals_single_runs(fig4_qs):
     As in test_simulation.test_vmap_batch_equals_python_loop: vmap compiles different
     fused kernels, rounding differs at 1e-16 and the adaptive step sequences drift apart,
     so agreement is to the solver tolerance (measured 3e-6 on the impulse); the two
-    masses themselves differ by ~1e-2."""
+    masses themselves differ by ~1e-2.  The minimum tension is looser: the quasi-static
+    model's monitors sample step ends only, so a shifted step sequence moves the sampled
+    minimum by more than the solver tolerance (measured 2.2e-5 on a CI machine, 1e-6 here).
+    """
     sc = tj.scenarios.fig4(options=QS)
     ps = [P, tj.paper_params(m_s=180.0)]
     batch = tj.simulate_batch(tj.stack(ps), sc)
     single = tj.simulate(ps[1], sc)
     assert np.all(np.asarray(batch.status) == tj.Status.REACHED_FINAL_LENGTH)
-    for k in ("impulse_total_Ns", "min_tension_N", "retrieval_time_s"):
+    rtol = {"impulse_total_Ns": 2e-5, "min_tension_N": 2e-4, "retrieval_time_s": 2e-5}
+    for k, tol in rtol.items():
         np.testing.assert_allclose(float(batch.summary[k][0]), float(fig4_qs.summary[k]),
-                                   rtol=2e-5)  # fmt: skip
+                                   rtol=tol, err_msg=k)  # fmt: skip
         np.testing.assert_allclose(float(batch.summary[k][1]), float(single.summary[k]),
-                                   rtol=2e-5)  # fmt: skip
+                                   rtol=tol, err_msg=k)  # fmt: skip
     a, b = (float(batch.summary["impulse_total_Ns"][i]) for i in (0, 1))
     assert abs(a - b) / a > 1e-3  # the members really differ
-

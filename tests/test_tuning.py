@@ -24,7 +24,7 @@ import pytest
 import tether_jax as tj
 from tether_jax import sweep
 from tether_jax import tuning as tu
-from tether_jax.system import System, initial_state, vector_field
+from tether_jax.system import System, initial_state, vector_field, vector_field_and_thrusts
 
 FIELDS = (
     "gains.K_0.const",
@@ -79,16 +79,20 @@ def _random_states(sc, n, seed=0):
 
 
 @pytest.mark.parametrize("name", ["fig2", "fig4"])
-def test_full_vector_field_equals_system_vector_field(name):
+def test_implicit_derivative_of_the_acceleration_solve(name):
+    """`system.vector_field` differentiates its acceleration solve by the implicit
+    function theorem (`dynamics.implicit_solution`); its values and its VJP equal those
+    of the reference that differentiates through the assembly and the elimination
+    (`vector_field_and_thrusts(..., implicit=False)`), with respect to the state and to
+    parameters, at random states."""
     sc = tu.smooth_scenario(tj.get_scenario(name), 20.0, 100.0)
     sys_ = System(tj.paper_params(), sc.control, sc.schedule, sc.options)
     ys = _random_states(sc, 16)
     thetas = jnp.linspace(0.0, 3.0, 16)
-    ref = jax.vmap(lambda t, y: vector_field(t, y, sys_))(thetas, ys)
-    new = jax.vmap(lambda t, y: tu.full_vector_field(t, y, sys_)[0])(thetas, ys)
+    direct = lambda t, y, s: vector_field_and_thrusts(t, y, s, implicit=False)[0]  # noqa: E731
+    ref = jax.vmap(lambda t, y: direct(t, y, sys_))(thetas, ys)
+    new = jax.vmap(lambda t, y: vector_field(t, y, sys_))(thetas, ys)
     np.testing.assert_allclose(new, ref, rtol=1e-12, atol=1e-12 * float(jnp.max(jnp.abs(ref))))
-
-    # the implicit-function VJP equals differentiating through the assembly + elimination
     ct = jnp.asarray(np.random.default_rng(1).normal(size=ys.shape))
 
     def vjp(fn):
@@ -99,8 +103,8 @@ def test_full_vector_field_equals_system_vector_field(name):
 
         return jax.vmap(one)(thetas, ys, ct)
 
-    a = vjp(lambda t, y, s: vector_field(t, y, s))
-    b = vjp(lambda t, y, s: tu.full_vector_field(t, y, s)[0])
+    a = vjp(direct)
+    b = vjp(vector_field)
     for x, y in zip(a, b, strict=True):
         np.testing.assert_allclose(y, x, rtol=1e-9, atol=1e-9 * float(jnp.max(jnp.abs(x))))
 
@@ -411,3 +415,37 @@ def test_gradient_through_the_slack_event_matches_finite_differences():
     # the event location itself moves with K_c (its sensitivity is not zero)
     ds = jax.grad(lambda z: loss(z)[1][1]["s_end"])(jnp.zeros(2))
     assert abs(float(ds[0])) > 1e-6
+
+
+@pytest.mark.slow
+def test_gradient_through_the_quasi_static_model_matches_finite_differences():
+    """Issue 7, item 5: gradients flow through the quasi-static longitudinal model (the
+    slaved C2 solve, differentiated by the implicit function theorem, and the averaged
+    fast mode; `ModelOptions(longitudinal="quasi_static")`, whose training solve uses
+    the reduced model from the start) on Fig. 4, 100 -> 15 km (the Eq. 17 phase and 5 km
+    of thruster control): the loss gradient along K_c and K_gamma matches central finite
+    differences.  Without the slack event: its gradient is tested on the full model
+    above, and its Newton root find through the slaved solve multiplies the compile time
+    of this program (~1 min forward) several times."""
+    p = tj.Params(L_final=15e3)
+    sc = tj.get_scenario("fig4", options=tj.ModelOptions(longitudinal="quasi_static"))
+    cfg = tu.GradConfig(rtol=1e-10, atol=1e-12, slack_event=False)
+    g0 = sc.control.gains
+
+    def loss(z):
+        s = eqx.tree_at(lambda t: (t.control.gains.K_c, t.control.gains.K_gamma.const), sc,
+                        (g0.K_c * (1 + z[0]), g0.K_gamma.const * (1 + z[1])))  # fmt: skip
+        return tu.case_loss(p, s, OBJECTIVE, cfg)
+
+    f = eqx.filter_jit(loss)
+    J, (terms, m) = f(jnp.zeros(2))
+    assert bool(m["ok"]) and np.isfinite(float(J))
+    g = jax.jit(jax.grad(lambda z: loss(z)[0]))(jnp.zeros(2))
+    assert np.all(np.isfinite(np.asarray(g))) and np.all(np.asarray(g) != 0.0)
+    # measured: relative error 1.2e-4 (K_c) and 1.6e-5 (K_gamma) at h = 1e-2; at rtol 1e-8
+    # solver noise dominates below h ~ 1e-2 (1e-3 to 2e-1 at h = 1e-4)
+    h = 1e-2
+    for i in range(2):
+        e = jnp.zeros(2).at[i].set(h)
+        fd = (float(f(e)[0]) - float(f(-e)[0])) / (2 * h)
+        assert float(g[i]) == pytest.approx(fd, rel=1e-3)

@@ -21,6 +21,7 @@ from .simulation import (  # noqa: E402
     summary_to_json,
 )
 from .system import Control, System, vector_field  # noqa: E402
+from .tuning import tune  # noqa: E402  (issue 5: tether_jax.tune(spec, ...))
 
 __version__ = "0.1.0"
 
@@ -47,6 +48,7 @@ __all__ = [
     "simulate_batch",
     "stack",
     "summary_to_json",
+    "tune",
     "vector_field",
     "__version__",
 ]

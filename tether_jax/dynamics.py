@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -248,6 +249,35 @@ def mass_and_bias(affine_residual, n: int = 8, dtype=jnp.float64):
 
     M, r0 = jax.jacfwd(f, has_aux=True)(zeros)
     return M, r0
+
+
+@eqx.filter_custom_jvp
+def implicit_solution(fns, args):
+    """z = solve(args)[0], the root of residual(z, args) = 0 (n = 8 unknowns), with its
+    derivative by the implicit function theorem: dz = -(dr/dz)^-1 (dr/dargs) dargs.
+
+    fns = (solve, residual), module-level functions: solve(args) -> (z, J) with J the
+    Jacobian dr/dz at z (or None: then it is formed by forward mode at z).  One JVP of
+    the residual at the solution and one solve with J, instead of differentiating
+    through the forward-mode assembly and the elimination: about 10x cheaper to
+    backpropagate, much smaller to compile, and exact for an affine residual (the
+    acceleration solve of A1-A8).  The rule is linear in the tangents, so JAX
+    transposes it for reverse mode (one VJP of r and one solve with J^T)."""
+    return fns[0](args)[0]
+
+
+@implicit_solution.def_jvp
+def _implicit_solution_jvp(primals, tangents):
+    (fns, args), (_, t_args) = primals, tangents
+    solve, residual = fns
+    z, J = solve(args)
+    if J is None:
+        J = jax.jacfwd(residual)(z, args)
+    is_perturbed = jax.tree.map(lambda t: t is not None, t_args, is_leaf=lambda x: x is None)
+    diff, rest = eqx.partition(args, is_perturbed)
+    t_diff, _ = eqx.partition(t_args, is_perturbed, is_leaf=lambda x: x is None)
+    _, t_r = jax.jvp(lambda d: residual(z, eqx.combine(d, rest)), (diff,), (t_diff,))
+    return z, solve_unrolled(J, -t_r)
 
 
 def solve_accelerations(q, qd, eta_p, nd: NDGroups, forces, opt: ModelOptions, eta_pp=0.0):

@@ -40,9 +40,10 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .control import control_forces
-from .dynamics import C1, C2, lu_solve_unrolled, lu_unrolled, mass_and_bias
+from .dynamics import C1, C2, implicit_solution, lu_solve_unrolled, lu_unrolled, mass_and_bias
 from .environment import aerodynamic_forces
 from .system import (
     QD,
@@ -58,8 +59,10 @@ from .system import (
 )
 
 N_PHASE = 32  # phase points of the averages (uniform: spectral for smooth integrands)
-_PSI = 2.0 * math.pi * (jnp.arange(N_PHASE) + 0.5) / N_PHASE
-_SIN = jnp.sin(_PSI)
+# numpy, not jnp: a module-level jnp array would start the JAX backend at import (and
+# `--cpu-devices` must be set before it starts)
+_PSI = 2.0 * math.pi * (np.arange(N_PHASE) + 0.5) / N_PHASE
+_SIN = np.sin(_PSI)
 
 
 def longitudinal_block(ctx: Context):
@@ -145,22 +148,34 @@ def _averaged(sys: System, theta, q, qd, ctx: Context, a, omega, s):
 
 
 def _solve_slow(sys: System, theta, q, qd, eta, ctx: Context, T):
-    """(q'' with C2'' = 0, slaved C2) from A1-A8 with C2 as the eighth unknown."""
+    """(q'' with C2'' = 0, slaved C2) from A1-A8 with C2 as the eighth unknown;
+    differentiated by the implicit function theorem (`dynamics.implicit_solution`)."""
     p, opt = sys.params, sys.options
     aero = aerodynamic_forces(p, ctx.orbit, theta, q, qd, ctx.eta_p, ctx.L, opt)
-    kv = kelvin_voigt(sys, ctx, q, qd)
+    base = aero - kelvin_voigt(sys, ctx, q, qd)  # the forces that do not depend on C2
+    z = implicit_solution((_slaved_solve, _slaved_residual), (sys, theta, q, qd, eta, ctx, T, base))
+    return z.at[C2].set(0.0), z[C2]
 
-    def R(z):  # z = (q''_0..6, C2)
-        qz = q.at[C2].set(z[C2])
-        forces = control_forces(T, qz, ctx.scale) + aero - kv
-        qdd = z.at[C2].set(0.0)
-        return acceleration_residual(sys, theta, qz, qd, eta, ctx, forces)(qdd)
 
-    Jac, r0 = mass_and_bias(R, dtype=q.dtype)
+def _slaved_residual(z, args):
+    """A1-A8 residual at z = (q''_0..6, C2), with C2'' = 0."""
+    sys, theta, q, qd, eta, ctx, T, base = args
+    qz = q.at[C2].set(z[C2])
+    forces = control_forces(T, qz, ctx.scale) + base
+    return acceleration_residual(sys, theta, qz, qd, eta, ctx, forces)(z.at[C2].set(0.0))
+
+
+def _slaved_solve(args):
+    """(z, None): the residual is affine in q'' but bilinear in (C2, q''): one LU of its
+    Jacobian at z = 0, then one simplified-Newton correction with the same factors.  The
+    Jacobian at the solution (for the implicit-function derivative) is left to forward
+    mode."""
+    R = lambda z: _slaved_residual(z, args)  # noqa: E731
+    Jac, r0 = mass_and_bias(R, dtype=args[2].dtype)
     lu = lu_unrolled(Jac)
     z = lu_solve_unrolled(lu, -r0)
     z = z + lu_solve_unrolled(lu, -R(z))  # simplified-Newton correction (bilinear terms)
-    return z.at[C2].set(0.0), z[C2]
+    return z, None
 
 
 def vector_field(theta, y, sys: System):

@@ -185,7 +185,8 @@ def _solve_two_phase(sys: System, y0, t1, ts, cfg: SolverConfig):
     (ts1, ts1_end), (ys1, ys1_end) = sol1.ts, sol1.ys
     theta_s, y_s = ts1_end[-1], ys1_end[-1]
     mask1 = sol1.event_mask if sol1.event_mask is not None else (False, False, False)
-    switched = start_reduced | (diffrax.is_okay(sol1.result) & mask1[2] & ~mask1[0] & ~mask1[1])
+    handed_over = diffrax.is_okay(sol1.result) | _root_failed(sol1.result)  # see _status
+    switched = start_reduced | (handed_over & mask1[2] & ~mask1[0] & ~mask1[1])
     y_red = jnp.concatenate([reduce_initial_state(sys, y_s[:N_STATE], theta_s), y_s[N_STATE:]])
     y2 = jnp.where(switched, y_red, y_s)
     t1_second = jnp.where(switched, t1, theta_s)
@@ -245,17 +246,30 @@ def _integrate(sys: System, y0, t0, t1, ts, cfg: SolverConfig, event):
 
 
 def _status(sol, switch_event=False):
-    """Status code of one diffrax solution (the hand-over event is not an ending)."""
-    ok = diffrax.is_okay(sol.result)
+    """Status code of one diffrax solution (the hand-over event is not an ending).
+
+    An event whose Newton root find did not converge still ends the run with that event:
+    the crossing was detected by a sign change over the last step, and Newton's iterates
+    are clipped to that step, so the end state lies inside it (seen when the tension
+    goes slack while it oscillates with the C2 mode near 250 m: Newton can cycle on the
+    oscillating condition, in a batch and not alone, depending on the step sequence)."""
     n = 3 if switch_event else 2
     mask = sol.event_mask if sol.event_mask is not None else (False,) * n
     ev_reached, ev_slack = mask[0], mask[1]
+    ok = diffrax.is_okay(sol.result) | (_root_failed(sol.result) & (ev_reached | ev_slack))
     return jnp.where(
         ~ok,
         Status.SOLVER_FAILURE,
         jnp.where(ev_slack, Status.SLACK, jnp.where(ev_reached, Status.REACHED_FINAL_LENGTH,
                                                      Status.INCOMPLETE)),
     )  # fmt: skip
+
+
+def _root_failed(result):
+    """The event's root find (Newton, clipped to the last step) did not converge."""
+    return (result == diffrax.RESULTS.nonlinear_max_steps_reached) | (
+        result == diffrax.RESULTS.nonlinear_divergence
+    )
 
 
 def _finite_status(status, y_end):

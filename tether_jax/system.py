@@ -19,7 +19,14 @@ import jax
 import jax.numpy as jnp
 
 from .control import Gains, ThrustLimit, control_forces, nondimensional_thrusts
-from .dynamics import end_strains, kelvin_voigt_forces, mass_and_bias, residual, solve_unrolled
+from .dynamics import (
+    end_strains,
+    implicit_solution,
+    kelvin_voigt_forces,
+    mass_and_bias,
+    residual,
+    solve_unrolled,
+)
 from .environment import aerodynamic_forces
 from .measurements import SensorNoise, measured_state
 from .options import ModelOptions
@@ -139,6 +146,16 @@ def vector_field(theta, y, sys: System):
         from .fast_mode import vector_field as reduced
 
         return reduced(theta, y, sys)
+    return vector_field_and_thrusts(theta, y, sys)[0]
+
+
+def vector_field_and_thrusts(theta, y, sys: System, implicit: bool = True):
+    """(dy/dtheta, T [N]) of the full model: the vector field and the applied thrusts.
+
+    implicit: differentiate the acceleration solve by the implicit function theorem
+    (`dynamics.implicit_solution`; the default, and what `vector_field` does) or, with
+    False, through the forward-mode assembly of the mass matrix and the elimination
+    (same numbers; kept as the reference for the tests and the gradient benchmark)."""
     p, opt = sys.params, sys.options
     q, qd, eta = unpack(y)
     ctx = context(sys, theta, q, qd, eta)
@@ -146,13 +163,22 @@ def vector_field(theta, y, sys: System):
     forces = control_forces(T, q, ctx.scale)  # S, Eq. 8
     forces = forces + aerodynamic_forces(p, ctx.orbit, theta, q, qd, ctx.eta_p, ctx.L, opt)  # P
     forces = forces - kelvin_voigt(sys, ctx, q, qd)
-    r = acceleration_residual(sys, theta, q, qd, eta, ctx, forces)
-    M, r0 = mass_and_bias(r, dtype=y.dtype)
-    qdd = solve_unrolled(M, -r0)
+    args = (sys, theta, q, qd, eta, ctx, forces)
+    qdd = implicit_solution((_solve_qdd, _qdd_residual), args) if implicit else _solve_qdd(args)[0]
     dt_dtheta = 1.0 / ctx.orbit.thetadot
-    return jnp.concatenate(
-        [qd, qdd, jnp.stack([ctx.eta_p, dt_dtheta]), jnp.abs(T) * dt_dtheta]
-    )
+    f = jnp.concatenate([qd, qdd, jnp.stack([ctx.eta_p, dt_dtheta]), jnp.abs(T) * dt_dtheta])
+    return f, T
+
+
+def _qdd_residual(qdd, args):
+    sys, theta, q, qd, eta, ctx, forces = args
+    return acceleration_residual(sys, theta, q, qd, eta, ctx, forces)(qdd)
+
+
+def _solve_qdd(args):
+    """(q'', M): A1-A8 are affine in q'', r = M q'' + r0 (M assembled by forward mode)."""
+    M, r0 = mass_and_bias(lambda x: _qdd_residual(x, args), dtype=args[2].dtype)
+    return solve_unrolled(M, -r0), M
 
 
 def acceleration_residual(sys: System, theta, q, qd, eta, ctx: Context, forces):

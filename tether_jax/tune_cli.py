@@ -10,6 +10,7 @@ the same command with --resume continues it.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import hashlib
 import json
@@ -146,10 +147,15 @@ def _f(v, fmt=".5g"):
 # ---- the report (docs/tuning.md) --------------------------------------------------------
 
 
+def _spec_path(args, scenario: str) -> str:
+    """The sweep spec of a scenario: `--spec SCENARIO=PATH` or the shipped one."""
+    return dict(getattr(args, "spec_overrides", None) or {}).get(scenario, SPECS[scenario])
+
+
 def _report_settings(args, scenario: str) -> dict:
     return {
         "scenario": scenario,
-        "spec": SPECS[scenario],
+        "spec": _spec_path(args, scenario),
         "train": args.train,
         "iterations": args.iterations,
         "learning_rate": args.learning_rate,
@@ -166,7 +172,7 @@ def run_scenario(args, scenario: str) -> dict:
     from . import tuning
     from .store import write_json
 
-    spec = tuning._load_spec(SPECS[scenario])
+    spec = tuning._load_spec(_spec_path(args, scenario))
     if args.L_final is not None:
         spec = dataclasses.replace(spec, set={**spec.set, "params.L_final": args.L_final})
     objective, config = objective_from(args), grad_config_from(args)
@@ -177,12 +183,10 @@ def run_scenario(args, scenario: str) -> dict:
                cvar=args.cvar)  # fmt: skip
     digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:10]
     ckpt = Path(args.work) / f"{scenario}-{digest}" / "checkpoint.json"
-    t0 = time.perf_counter()
     r = tuning.tune(spec, train=args.train, iterations=args.iterations,
                     learning_rate=args.learning_rate, objective=objective, config=config,
                     checkpoint=ckpt, resume=ckpt.exists(), progress=args.progress,
                     cvar=args.cvar)  # fmt: skip
-    t_train = time.perf_counter() - t0
     idx = tuning.holdout_indices(args.holdout)
     t0 = time.perf_counter()
     paper = tuning.evaluate(spec, None, idx, chunk=args.chunk, progress=args.progress)
@@ -192,7 +196,7 @@ def run_scenario(args, scenario: str) -> dict:
     figdir = Path(args.figures) / scenario
     plot = _plot_history(r.history, figdir / "loss_history.png", scenario)
     summary = {
-        "settings": _report_settings(args, scenario),
+        "settings": {**_report_settings(args, scenario), "options": dict(spec.options)},
         "objective": tuning.describe(objective),
         "config": tuning.describe(config),
         "best_iteration": r.best_iteration,
@@ -203,7 +207,9 @@ def run_scenario(args, scenario: str) -> dict:
         "tuned": r.best,
         "paper": tuning.summarize(paper, floor),
         "tuned_holdout": tuning.summarize(tuned, floor),
-        "train_seconds": round(t_train, 1),
+        # the sum over the checkpointed run's iterations (compile included), which
+        # stays the training cost when a finished checkpoint is only resumed
+        "train_seconds": round(sum(e["seconds"] for e in r.history), 1),
         "holdout_seconds": round(t_eval, 1),
         "plot": str(plot),
     }  # fmt: skip
@@ -254,6 +260,16 @@ def cmd_tune_report(args) -> int:
     path = write_report(Path(args.report), Path(args.figures))
     print(f"wrote {path}")
     return 0
+
+
+def _scenario_spec(text: str) -> tuple[str, str]:
+    scenario, sep, path = text.partition("=")
+    if not sep or scenario not in SPECS or not path:
+        raise argparse.ArgumentTypeError(
+            f"expected SCENARIO=PATH with SCENARIO one of {', '.join(SPECS)}, got {text!r}")
+    if not Path(path).is_file():
+        raise argparse.ArgumentTypeError(f"no such sweep spec: {path}")
+    return scenario, path
 
 
 def add_commands(subparsers) -> None:
@@ -316,6 +332,10 @@ def add_commands(subparsers) -> None:
     common(r)
     r.add_argument("--scenarios", nargs="+", default=["fig4", "fig2"],
                    help="which of fig4, fig2 to (re)compute (others are read back)")
+    r.add_argument("--spec", type=_scenario_spec, action="append", default=[],
+                   dest="spec_overrides", metavar="SCENARIO=PATH",
+                   help="sweep spec of a scenario instead of the shipped one, e.g. "
+                        "fig2=examples/sweeps/fig2-dispersions-qs.toml (repeatable)")
     r.add_argument("--holdout", type=_positive_int, default=1000,
                    help="held-out Monte Carlo cases (sample indices >= 1,000,000)")
     r.add_argument("--chunk", type=_positive_int, default=16, help="held-out batch size")
@@ -390,7 +410,8 @@ removes that mismatch.
 
 The acceleration solve of A1-A8 (the mass matrix is assembled by forward-mode
 differentiation of the affine residual, then eliminated) is differentiated by the
-implicit function theorem (`full_vector_field`, `GradConfig.implicit_solve`): one JVP of
+implicit function theorem (`dynamics.implicit_solution`, used by `system.vector_field`;
+`GradConfig.implicit_solve`): one JVP of
 the residual at the solution and one solve with the same matrix, instead of
 differentiating through the assembly and the elimination. Same numbers to rounding
 (tested); the VJP of the vector field becomes ~10x cheaper (measured 4.8 against 42-110
@@ -567,8 +588,16 @@ def _scenario_section(scenario: str, s: dict | None, figures: Path, report: Path
            f"{_smoothing(s.get('config', {}))}; held-out: {p['cases']} dispersed cases (indices "
            f"1,000,000-{1_000_000 + p['cases'] - 1}), the paper's hard clip and the default "
            f"`SolverConfig` (Dopri8, rtol 1e-6, atol 1e-8). Training took "
-           f"{s['train_seconds']:.0f} s, the held-out runs {s['holdout_seconds']:.0f} s "
-           f"(both sets).{short}", ""]
+           f"{s['train_seconds']:.0f} s (its iterations, compiles included), the held-out "
+           f"runs {s['holdout_seconds']:.0f} s (both sets).{short}", ""]
+    if st.get("options", {}).get("longitudinal") == "quasi_static":
+        out += ["Model: the quasi-static longitudinal model (`ModelOptions(longitudinal="
+                "\"quasi_static\")`, docs/model.md). The training solve uses the reduced "
+                "model from the start (on the nominal Fig. 2 retrieval: total impulse "
+                "0.14 %, per thruster up to 2.2 % from the full model, benchmarks/stiff.py, "
+                "ratio 0); the held-out runs use `simulate`'s two-phase solve (full model "
+                "until omega_fast / omega_slow = 15, within 0.003 % on the total impulse), so "
+                "the held-out numbers are those of the paper's model to that accuracy.", ""]
     if cut is not None:
         ok_t = t["below_floor"] == 0
         verb = f"cut the mean total impulse by {100 * cut:.1f} %" if cut >= 0 else (

@@ -22,7 +22,8 @@ integrated in s = -eta = ln(L_initial / L) instead of the true anomaly theta (th
 becomes a state; d/ds = -(1/eta') d/dtheta; eta' < 0 throughout a retrieval), with four
 integrand states appended: the smooth impulse of each thruster and the tension integral
 (all under the step-size control).  The acceleration solve of A1-A8 is differentiated by
-the implicit function theorem (`full_vector_field`).
+the implicit function theorem (`dynamics.implicit_solution`, inside
+`system.vector_field`).
 The terminal condition L = L_final is then the fixed end point s = ln(L_i / L_f): no
 terminal event, its sensitivity is exact, and every diffrax adjoint applies.  The slack
 event (`GradConfig.slack_event`) is a diffrax `Event` whose root is found by Newton's
@@ -54,9 +55,8 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from .control import _GAIN_NAMES, ThrustLimit, control_forces
-from .dynamics import end_strains, mass_and_bias, solve_unrolled
-from .environment import aerodynamic_forces
+from .control import _GAIN_NAMES, ThrustLimit
+from .dynamics import end_strains
 from .monitor import resolve_root_finder_tols
 from .params import K_CONST, Params, _is_concrete, orbit_at
 from .scenarios import Scenario
@@ -68,16 +68,10 @@ from .system import (
     TIME,
     Control,
     System,
-    acceleration_residual,
-    apply_limit,
-    context,
     initial_state,
-    kelvin_voigt,
     physical_state,
-    raw_thrusts,
-    thrusts,
-    unpack,
     vector_field,
+    vector_field_and_thrusts,
 )
 
 # ---- the objective -------------------------------------------------------------------
@@ -179,9 +173,10 @@ class GradConfig(eqx.Module):
         and a smoothed switch-on excites the tether less than the paper's hard one (a
         gain set tuned with a 100 m ramp went slack in held-out runs with the step).
     implicit_solve: differentiate the acceleration solve of A1-A8 by the implicit
-        function theorem (`full_vector_field`; full model only) instead of through the
-        forward-mode assembly of the mass matrix and the elimination: same numbers,
-        a VJP ~10x cheaper.
+        function theorem (`system.vector_field_and_thrusts(..., implicit=True)`, what
+        `vector_field` does; full model only) instead of through the forward-mode
+        assembly of the mass matrix and the elimination: same numbers, a VJP ~10x
+        cheaper.  The quasi-static model always uses the implicit derivative.
     """
 
     solver: Any = diffrax.Dopri8()
@@ -240,56 +235,6 @@ def smooth_scenario(scenario: Scenario, clip_sharpness: float | None,
     return eqx.tree_at(lambda s: s.control, scenario, control)
 
 
-def _residual(qdd, args):
-    sys, theta, q, qd, eta, ctx, forces = args
-    return acceleration_residual(sys, theta, q, qd, eta, ctx, forces)(qdd)
-
-
-def _solve(args):
-    M, r0 = mass_and_bias(lambda x: _residual(x, args), dtype=args[2].dtype)
-    return solve_unrolled(M, -r0), M
-
-
-@eqx.filter_custom_jvp
-def _accelerations(args):
-    """q'' solving the affine A1-A8 residual r(q''; args) = M q'' + r0 = 0."""
-    return _solve(args)[0]
-
-
-@_accelerations.def_jvp
-def _accelerations_jvp(primals, tangents):
-    # implicit function theorem: dq'' = -M^{-1} (dr/dargs) dargs.  One JVP of r at the
-    # solution and one solve with the same M: no differentiation through the
-    # forward-mode assembly of M or the elimination.  Linear in the tangents, so JAX
-    # transposes it for reverse mode (then: one VJP of r and one solve with M^T).
-    (args,), (t_args,) = primals, tangents
-    qdd, M = _solve(args)
-    is_perturbed = jax.tree.map(lambda t: t is not None, t_args, is_leaf=lambda x: x is None)
-    diff, rest = eqx.partition(args, is_perturbed)
-    t_diff, _ = eqx.partition(t_args, is_perturbed, is_leaf=lambda x: x is None)
-    r_of = lambda d: _residual(qdd, eqx.combine(d, rest))  # noqa: E731
-    _, t_r = jax.jvp(r_of, (diff,), (t_diff,))
-    return qdd, solve_unrolled(M, -t_r)
-
-
-def full_vector_field(theta, y, sys: System):
-    """(dy/dtheta, T): `system.vector_field` of the full model, assembled from the same
-    stages, with an implicit-function-theorem VJP for the acceleration solve (about 5x
-    cheaper to backpropagate; equal to `vector_field` to rounding, tested), and the
-    applied thrusts T [N]."""
-    p, opt = sys.params, sys.options
-    q, qd, eta = unpack(y)
-    ctx = context(sys, theta, q, qd, eta)
-    T = apply_limit(sys, ctx, raw_thrusts(sys, theta, q, qd, ctx))
-    forces = control_forces(T, q, ctx.scale)
-    forces = forces + aerodynamic_forces(p, ctx.orbit, theta, q, qd, ctx.eta_p, ctx.L, opt)
-    forces = forces - kelvin_voigt(sys, ctx, q, qd)
-    qdd = _accelerations((sys, theta, q, qd, eta, ctx, forces))
-    dt_dtheta = 1.0 / ctx.orbit.thetadot
-    f = jnp.concatenate([qd, qdd, jnp.stack([ctx.eta_p, dt_dtheta]), jnp.abs(T) * dt_dtheta])
-    return f, T
-
-
 def _tensions(sys: System, theta, y):
     """(2,) end tensions [N] at the shuttle and subsatellite ends (the lower envelope of
     the fast-mode swing in the quasi-static model)."""
@@ -307,15 +252,13 @@ def _tension_rate(sys: System, theta, y, obj: Objective):
 
 def _rates(sys: System, theta, y, obj: Objective, implicit: bool):
     """(dy/dtheta, d(smooth impulse)/dtheta (3,) [N s/rad]).  Full model: the smooth
-    |T| ~ sqrt(T^2 + delta^2) - delta per thruster, with `full_vector_field` when
-    `implicit`; quasi-static model: its own vector field and phase average of |T|."""
+    |T| ~ sqrt(T^2 + delta^2) - delta per thruster (`implicit`: the implicit-function
+    derivative of the acceleration solve); quasi-static model: its own vector field and
+    phase average of |T|."""
     if sys.options.longitudinal != "full":
         f = vector_field(theta, y, sys)
         return f, f[IMPULSE]
-    if implicit:
-        f, T = full_vector_field(theta, y, sys)
-    else:
-        f, T = vector_field(theta, y, sys), thrusts(sys, theta, y)
+    f, T = vector_field_and_thrusts(theta, y, sys, implicit)
     delta = obj.impulse_smoothing
     return f, (jnp.sqrt(T**2 + delta**2) - delta) * f[TIME]  # f[TIME] = dt/dtheta
 
