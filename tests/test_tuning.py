@@ -376,6 +376,9 @@ def test_grad_config_validation():
          "has no field 'K_x'"),
         (["tune", "missing.toml"], "missing.toml: no such file"),
         (["tune-report", "--scenarios", "fig9"], "unknown scenario 'fig9'"),
+        (["tune-report", "--spec", "fig9=examples/sweeps/fig2-dispersions-qs.toml"],
+         "expected SCENARIO=PATH"),
+        (["tune-report", "--spec", "fig2=missing.toml"], "no such sweep spec: missing.toml"),
     ],
 )
 def test_cli_bad_input_is_one_line_exit_2(args, needle):

@@ -465,6 +465,17 @@ batch is refused. Each iteration prints one line and rewrites the checkpoint JSO
 continues it (a checkpoint of different settings is refused, naming what differs).
 The result is the iterate with the lowest training loss.
 
+The weights decide what "better" means, and the residual rotation needs a heavier one
+than the default where the impulse can fall far. A lesson from the first Fig. 2 run
+(default weights; its summary is kept in `figures/tuning/fig2-default-weights/`): the
+tuned gains cut the held-out mean impulse by 56 % (32,958 -> 14,391 N s) and removed
+every slack case, but left a residual pitch of 11.5 deg at 250 m (95th percentile,
+against 0.01 deg with the paper's gains): at w_R = 10 per rad^2 an 11 deg pitch costs
+0.4 in the loss, the saved impulse 1.9. The Fig. 2 result below uses w_R = 1000 per
+rad^2, which keeps the end rotations at the paper's level. The Fig. 4 result uses the
+defaults; its final pitch (95th percentile 2.6 deg against 0.15 deg) says that it, too,
+would want a heavier w_R if the capture needs the paper's attitude at 250 m.
+
 """
 
 
@@ -568,6 +579,20 @@ def _smoothing(cfg: dict) -> str:
     return f"{a} and {b}"
 
 
+def _weights_line(objective: dict) -> str:
+    """The loss weights of a run, the non-default ones named as such."""
+    from .tuning import Objective, describe
+
+    default = describe(Objective())["weights"]
+    w = objective.get("weights", default)
+    changed = {k: v for k, v in w.items() if v != default.get(k)}
+    text = ", ".join(f"{k} {v:g}" for k, v in w.items())
+    if not changed:
+        return f"Loss weights: the defaults ({text})."
+    names = ", ".join(f"{k} {v:g} instead of {default[k]:g}" for k, v in changed.items())
+    return f"Loss weights: {text} (non-default: {names})."
+
+
 def _scenario_section(scenario: str, s: dict | None, figures: Path, report: Path) -> str:
     title = {"fig4": "Fig. 4 (mixed strategy)", "fig2": "Fig. 2 (thrusters alone)"}[scenario]
     if s is None:
@@ -590,14 +615,17 @@ def _scenario_section(scenario: str, s: dict | None, figures: Path, report: Path
            f"`SolverConfig` (Dopri8, rtol 1e-6, atol 1e-8). Training took "
            f"{s['train_seconds']:.0f} s (its iterations, compiles included), the held-out "
            f"runs {s['holdout_seconds']:.0f} s (both sets).{short}", ""]
+    out += [_weights_line(s.get("objective", {})), ""]
     if st.get("options", {}).get("longitudinal") == "quasi_static":
         out += ["Model: the quasi-static longitudinal model (`ModelOptions(longitudinal="
                 "\"quasi_static\")`, docs/model.md). The training solve uses the reduced "
                 "model from the start (on the nominal Fig. 2 retrieval: total impulse "
                 "0.14 %, per thruster up to 2.2 % from the full model, benchmarks/stiff.py, "
                 "ratio 0); the held-out runs use `simulate`'s two-phase solve (full model "
-                "until omega_fast / omega_slow = 15, within 0.003 % on the total impulse), so "
-                "the held-out numbers are those of the paper's model to that accuracy.", ""]
+                "until omega_fast / omega_slow = 15): against the full model on 32 cases of the "
+                "same spec (indices 0-31), the same status in every case and the total impulse "
+                "within 0.003 % (docs/performance.md, \"Throughput\"), so the held-out "
+                "numbers are those of the paper's model to that accuracy.", ""]
     if cut is not None:
         ok_t = t["below_floor"] == 0
         verb = f"cut the mean total impulse by {100 * cut:.1f} %" if cut >= 0 else (
@@ -607,6 +635,10 @@ def _scenario_section(scenario: str, s: dict | None, figures: Path, report: Path
                    f"minimum tension above the {floor:g} N floor in "
                    f"{'every' if ok_t else 'not every'} held-out case "
                    f"({t['below_floor']} below), {t['slack']} slack.")
+        if p["reached"] < p["cases"] or t["reached"] < t["cases"]:
+            out.append(f"(Impulse statistics are over the cases that reached "
+                       f"L_final: {p['reached']} with the paper's gains, {t['reached']} "
+                       f"with the tuned ones; a slack run stops early, with less impulse.)")
         out.append("")
     out += ["| held-out | paper gains | tuned gains |", "|---|---|---|"]
     for label, key, fmt in _ROWS:
@@ -651,25 +683,23 @@ def write_report(report: Path, figures: Path, bench: Path | None = None) -> Path
 
 
 _ESTIMATE = """\
-## Full-size runs and their cost (2-core development machine)
+## Re-running, and what it costs (2-core development machine)
 
-The result sections above say how many held-out cases they used; the issue's check
-needs >= 1,000. Commands (each resumes its training checkpoint in out/tuning-report/):
+The two results above, each resuming its training checkpoint in out/tuning-report/:
 
 ```
-tether-jax tune-report --scenarios fig4 --train 8 --iterations 30 --lr 0.1 \\
-    --rtol 1e-5 --atol 1e-7 --holdout 1000 --cpu-devices 2
-tether-jax tune-report --scenarios fig2 --train 8 --iterations 30 --lr 0.1 \\
-    --rtol 1e-5 --atol 1e-7 --holdout 1000 --cpu-devices 2
+tether-jax tune-report --scenarios fig4 --train 4 --iterations 20 --lr 0.1 \\
+    --rtol 1e-5 --atol 1e-7 --holdout 1000 --chunk 64 --cpu-devices 2
+tether-jax tune-report --scenarios fig2 --spec fig2=examples/sweeps/fig2-dispersions-qs.toml \\
+    --train 8 --iterations 20 --lr 0.1 --rtol 1e-5 --atol 1e-7 --holdout 1000 \\
+    --chunk 128 --cpu-devices 2
 ```
 
-Measured pieces: a Fig. 4 training iteration (4 cases, rtol 1e-5, ~7k steps per case)
-took 26-50 s with other jobs on the machine (about half that idle) and ~3.5 min to
-compile; a held-out Fig. 4 case ~0.3-0.9 s batched (docs/sweeps.md: 1.1 samples/s on one
-device, 3.2 on two). Estimates: **Fig. 4 full size ~35-60 min** (training 8 cases x 30
-iterations 15-30 min, held-out 2 x 1,000 cases 10-30 min). Fig. 2 takes ~15x the steps
-per case (~174k at rtol 1e-6): **~8-15 hours** (training 4-8 h, held-out 4-8 h);
-`--train 4 --iterations 20` roughly halves the training, and the quasi-static
-longitudinal model (`ModelOptions(longitudinal="quasi_static")`, being added) will
-cut both once it is available in the sweep specs' `[options]`.
+Fig. 4 uses the full model: ~17 min of training (4 cases; an iteration 25-70 s, the
+first with the compile ~2 min) and ~18 min for the two held-out sets of 1,000 (with
+another job on the machine). Fig. 2 with the full model would take ~15x the steps per
+case (~174k at rtol 1e-6), i.e. hours for training and ~2 x 56 min for the held-out
+sets; with the quasi-static longitudinal model (the `-qs` spec) its training iteration
+takes ~12 s (8 cases) after a ~2.5 min compile, and a held-out set of 1,000 ~2.5 min
+(`docs/performance.md`, "Throughput").
 """
