@@ -55,6 +55,7 @@ from .system import (
     context,
     kelvin_voigt,
     raw_thrusts,
+    tau_theta,
     unpack,
 )
 
@@ -119,12 +120,6 @@ def amplitude(J, omega):
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, x, 1.0)), 0.0)
 
 
-def _tau_theta(sys: System, ctx: Context):
-    if not sys.options.kelvin_voigt:
-        return 0.0
-    return sys.params.kv_retardation_time * ctx.orbit.thetadot
-
-
 def _slow_state(y):
     """(q, q', eta, J) with C2 and C2' zeroed in q, q' (their slow values are solved for)."""
     q, qd, eta = unpack(y)
@@ -183,8 +178,8 @@ def vector_field(theta, y, sys: System):
     fast mode's action J in the slot of C2 and 0 in that of C2'."""
     q, qd, eta, J = _slow_state(y)
     ctx = context(sys, theta, q, qd, eta)
-    tau_theta = _tau_theta(sys, ctx)
-    omega, s, m, d = fast_mode(ctx, tau_theta)
+    tau = tau_theta(sys, ctx)
+    omega, s, m, d = fast_mode(ctx, tau)
     a = amplitude(J, omega)
     T_mean, T_abs, power = _averaged(sys, theta, q, qd, ctx, a, omega, s)
     qdd, _ = _solve_slow(sys, theta, q, qd, eta, ctx, T_mean)
@@ -201,7 +196,7 @@ def state_and_thrusts(sys: System, theta, y):
     [N]."""
     q, qd, eta, J = _slow_state(y)
     ctx = context(sys, theta, q, qd, eta)
-    omega, s, _, _ = fast_mode(ctx, _tau_theta(sys, ctx))
+    omega, s, _, _ = fast_mode(ctx, tau_theta(sys, ctx))
     a = amplitude(J, omega)
     T_mean = _averaged(sys, theta, q, qd, ctx, a, omega, s)[0]
     _, c2 = _solve_slow(sys, theta, q, qd, eta, ctx, T_mean)
@@ -227,7 +222,7 @@ def reduce_initial_state(sys: System, y0, theta=0.0):
     c2_0, dc2_0 = q[C2], qd[C2]
     q_s, qd_s = q.at[C2].set(0.0), qd.at[C2].set(0.0)
     ctx = context(sys, theta, q_s, qd_s, eta)
-    omega, s, m, _ = fast_mode(ctx, _tau_theta(sys, ctx))
+    omega, s, m, _ = fast_mode(ctx, tau_theta(sys, ctx))
     T0 = apply_limit(sys, ctx, raw_thrusts(sys, theta, q_s, qd_s, ctx))
     _, c2_qs = _solve_slow(sys, theta, q_s, qd_s, eta, ctx, T0)
     nu = ctx.nd.nu

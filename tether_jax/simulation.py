@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 from typing import Any
 
@@ -125,22 +126,20 @@ def _events(eta_final, switch_ratio=None, root_tol=(1e-10, 1e-12)):
     return diffrax.Event(cond_fn=conds, root_finder=optx.Newton(rtol=rtol, atol=atol))
 
 
+_MODES = ("A1", "A2", "B1", "B2", "C1", "C2")
+_OUTPUT_ROWS = ("L", "T_alpha", "T_gamma", "T_c", "tension_shuttle", "tension_subsatellite",
+                "tension_swing_shuttle", "tension_swing_subsatellite")  # fmt: skip
+# the rows of Result.history, in order (also sizes the sweep's memory estimate)
+HISTORY_NAMES = ("theta", "t", "L", "alpha_minus_pi", "gamma", *_MODES, *_OUTPUT_ROWS[1:])
+
+
 def _history(sys: System, ts, ys):
     def one(theta, y):
         o, q = outputs_and_q(sys, theta, y)
-        h = {
-            "theta": theta,
-            "t": y[TIME],
-            "L": o["L"],
-            "alpha_minus_pi": q[0] - jnp.pi,
-            "gamma": q[1],
-        }
-        for i, n in enumerate(("A1", "A2", "B1", "B2", "C1", "C2")):
-            h[n] = q[2 + i]
-        for n in ("T_alpha", "T_gamma", "T_c", "tension_shuttle", "tension_subsatellite",
-                  "tension_swing_shuttle", "tension_swing_subsatellite"):  # fmt: skip
-            h[n] = o[n]
-        return h
+        h = {"theta": theta, "t": y[TIME], "alpha_minus_pi": q[0] - jnp.pi, "gamma": q[1]}
+        h.update({n: q[2 + i] for i, n in enumerate(_MODES)})
+        h.update({n: o[n] for n in _OUTPUT_ROWS})
+        return {k: h[k] for k in HISTORY_NAMES}
 
     valid = jnp.isfinite(ts)
     ys_safe = jnp.where(valid[:, None], ys, ys[0])
@@ -222,8 +221,7 @@ _QS_ROOT_TOL = (1e-8, 1e-8)
 
 
 def _with(options, **changes):
-    fields = {f: getattr(options, f) for f in options.__dataclass_fields__}
-    return type(options)(**{**fields, **changes})
+    return dataclasses.replace(options, **changes)
 
 
 def _integrate(sys: System, y0, t0, t1, ts, cfg: SolverConfig, event):
@@ -398,8 +396,7 @@ def _config(config, overrides) -> SolverConfig:
         unknown = set(overrides) - set(SolverConfig.__dataclass_fields__)
         if unknown:
             raise TypeError(f"unknown solver option(s): {', '.join(sorted(unknown))}")
-        cfg = SolverConfig(**{**{f: getattr(cfg, f) for f in cfg.__dataclass_fields__},
-                              **overrides})  # fmt: skip
+        cfg = dataclasses.replace(cfg, **overrides)
     return cfg
 
 

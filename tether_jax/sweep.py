@@ -105,7 +105,7 @@ from .monitor import N_MONITOR
 from .options import ModelOptions
 from .params import Params
 from .scenarios import SCENARIOS, Scenario, get_scenario
-from .simulation import SolverConfig, Status, simulate_batch
+from .simulation import HISTORY_NAMES, SolverConfig, Status, simulate_batch
 from .system import N_STATE
 
 COORDINATES = ("alpha", "gamma", "A1", "A2", "B1", "B2", "C1", "C2")
@@ -948,7 +948,7 @@ def devices_for(chunk: int):
 
 # ---- memory: reject a chunk larger than memory allows, before any compute -------------
 
-HISTORY_COLUMNS = 16  # theta, t, L, alpha - pi, gamma, A1..C2, T_alpha/gamma/c, 2 tensions
+HISTORY_COLUMNS = len(HISTORY_NAMES)  # the rows of Result.history
 HOST_WORDS_PER_SAMPLE = 256  # the row's numpy inputs (~70 leaves) and output columns (~45)
 MEMORY_SAFETY_FACTOR = 2  # headroom for XLA temporaries and buffers the count misses
 MEMORY_FRACTION = 0.5  # share of the available memory one chunk may claim

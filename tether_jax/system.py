@@ -129,12 +129,18 @@ def apply_limit(sys: System, ctx: Context, T):
     return T * jax.nn.sigmoid((ctl.L_on - ctx.L) / ctl.gate_width)
 
 
+def tau_theta(sys: System, ctx: Context):
+    """Kelvin-Voigt retardation time in true anomaly [rad] (0 with damping off)."""
+    if not sys.options.kelvin_voigt:
+        return 0.0
+    return sys.params.kv_retardation_time * ctx.orbit.thetadot  # d/dt = thetadot d/dtheta
+
+
 def kelvin_voigt(sys: System, ctx: Context, q, qd):
     """Material-damping generalized forces (0 unless `ModelOptions.kelvin_voigt`)."""
     if not sys.options.kelvin_voigt:
         return 0.0
-    tau_theta = sys.params.kv_retardation_time * ctx.orbit.thetadot  # d/dt = thetadot d/dtheta
-    return kelvin_voigt_forces(q, qd, ctx.nd, tau_theta)
+    return kelvin_voigt_forces(q, qd, ctx.nd, tau_theta(sys, ctx))
 
 
 def vector_field(theta, y, sys: System):
@@ -202,7 +208,10 @@ def physical_state(sys: System, theta, y):
     Full model: y itself and zero swing.  Quasi-static model: C2 is the slaved
     (quasi-static) value and C2' = 0, and `swing` (2,) holds the amplitude of the
     fast-mode strain oscillation at the shuttle and subsatellite ends."""
-    return state_and_thrusts(sys, theta, y)[:4]
+    if sys.options.longitudinal == "quasi_static":
+        return state_and_thrusts(sys, theta, y)[:4]
+    q, qd, eta = unpack(y)  # no thrusts needed: skip their (traced) evaluation
+    return q, qd, eta, jnp.zeros((2,), y.dtype)
 
 
 def state_and_thrusts(sys: System, theta, y):
