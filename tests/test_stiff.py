@@ -90,6 +90,7 @@ def test_kelvin_voigt_is_off_by_default_and_validated():
     with pytest.raises(ValueError, match="kv_retardation_time"):
         tj.paper_params(kv_retardation_time=-1.0)
     assert tj.params.retardation_time(1e-3, 1.0) == pytest.approx(P.kv_retardation_time)
+    assert tj.params.retardation_time(0.02, 5.0) == pytest.approx(0.02 / (10 * np.pi))
 
 
 # ---- the fast mode ------------------------------------------------------------------------

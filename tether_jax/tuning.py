@@ -61,12 +61,12 @@ from .monitor import resolve_root_finder_tols
 from .params import K_CONST, Params, _is_concrete, orbit_at
 from .scenarios import Scenario
 from .simulation import slack_measure
+from .store import write_json
 from .system import (
     ETA,
     IMPULSE,
     N_STATE,
     TIME,
-    Control,
     System,
     initial_state,
     physical_state,
@@ -230,8 +230,7 @@ def smooth_scenario(scenario: Scenario, clip_sharpness: float | None,
     ctl = scenario.control
     limit = ctl.limit if clip_sharpness is None else ThrustLimit(sharpness=clip_sharpness)
     width = ctl.gate_width if gate_width is None else gate_width
-    control = Control(gains=ctl.gains, L_on=ctl.L_on, limit=limit, measured=ctl.measured,
-                      noise=ctl.noise, gate_width=width)  # fmt: skip
+    control = dataclasses.replace(ctl, limit=limit, gate_width=width)
     return eqx.tree_at(lambda s: s.control, scenario, control)
 
 
@@ -846,10 +845,8 @@ def _identity(spec, settings: TuneSettings, objective, config) -> dict:
 
 
 def _write_checkpoint(path: Path, state: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(state, indent=1, allow_nan=False) + "\n")
-    tmp.replace(path)  # atomic
+    # atomic; NaN/inf allowed: a skipped (non-finite) step records its loss as NaN
+    write_json(state, path)
 
 
 def read_checkpoint(path) -> dict:
