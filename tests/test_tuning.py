@@ -408,7 +408,13 @@ def test_gradient_through_the_slack_event_matches_finite_differences():
     J, (terms, m) = f(jnp.zeros(2))
     assert bool(m["slack"]) and float(m["s_end"]) < 0.2 * float(m["s_final"])
     assert float(terms["incomplete"]) > 0
-    g = jax.jit(jax.grad(lambda z: loss(z)[0]))(jnp.zeros(2))
+    def loss_and_event(z):
+        J, (_, m) = loss(z)
+        return jnp.stack([J, m["s_end"]])
+
+    # one reverse-mode program for both: the loss gradient and the event's sensitivity
+    jac = jax.jit(jax.jacrev(loss_and_event))(jnp.zeros(2))
+    g, ds = jac[0], jac[1]
     assert np.all(np.isfinite(np.asarray(g))) and np.all(np.asarray(g) != 0.0)
     h = 1e-2  # the loss (~15) carries ~1e-8 of solver noise: h = 1e-4 would amplify it
     for i in range(2):
@@ -416,7 +422,6 @@ def test_gradient_through_the_slack_event_matches_finite_differences():
         fd = (float(f(e)[0]) - float(f(-e)[0])) / (2 * h)
         assert float(g[i]) == pytest.approx(fd, rel=1e-3)
     # the event location itself moves with K_c (its sensitivity is not zero)
-    ds = jax.grad(lambda z: loss(z)[1][1]["s_end"])(jnp.zeros(2))
     assert abs(float(ds[0])) > 1e-6
 
 

@@ -253,8 +253,6 @@ def cmd_tune_report(args) -> int:
         if s not in SPECS:
             raise ValueError(f"unknown scenario {s!r} for tune-report; known: "
                              f"{', '.join(SPECS)}")  # fmt: skip
-    if args.holdout < 1:
-        raise ValueError("--holdout must be >= 1")
     for s in args.scenarios:
         run_scenario(args, s)
     path = write_report(Path(args.report), Path(args.figures))
@@ -609,7 +607,8 @@ def _scenario_section(scenario: str, s: dict | None, figures: Path, report: Path
     out = [f"## Result: {title}", "",
            f"Spec `{st['spec']}`; {st['train']} training cases (indices 0-{st['train'] - 1}), "
            f"{st['iterations']} iterations, peak learning rate {st['learning_rate']}, training "
-           f"solve Dopri8 rtol {st['train_rtol']:g} / atol {st['train_atol']:g} with "
+           f"solve {s.get('config', {}).get('solver', 'Dopri8')} rtol {st['train_rtol']:g} / "
+           f"atol {st['train_atol']:g} with "
            f"{_smoothing(s.get('config', {}))}; held-out: {p['cases']} dispersed cases (indices "
            f"1,000,000-{1_000_000 + p['cases'] - 1}), the paper's hard clip and the default "
            f"`SolverConfig` (Dopri8, rtol 1e-6, atol 1e-8). Training took "
