@@ -1,6 +1,9 @@
-"""Monte Carlo sweeps: spec and validation, reproducible sampling, vmapped chunks equal to
-one-by-one runs (bit for bit) for any chunk size, one status per sample, the store's
-atomic commits and resume (Ctrl-C and kill -9), sharding over 2 CPU devices, CLI, report.
+"""Monte Carlo sweeps: spec and validation (a dispersion whose whole range is invalid is
+refused), reproducible sampling, vmapped chunks equal to one-by-one runs (bit for bit) for
+any chunk size, one status per sample, the store's atomic commits and resume (Ctrl-C and
+kill -9), its checksums (damaged parts refused by readers, moved aside and recomputed by
+writers), output paths that cannot be created, the invalid-rows warning, sharding over 2
+CPU devices, CLI, report.
 
 Every simulation is a short Fig. 4 retrieval (100 km -> 15 km, ~1,300 steps) with the same
 solver settings and chunk size, so this process compiles the chunk-of-4 program and one
@@ -13,6 +16,7 @@ import copy
 import json
 import os
 import pickle
+import shutil
 import signal
 import subprocess
 import sys
@@ -23,7 +27,7 @@ import numpy as np
 import pytest
 
 import tether_jax as tj
-from tether_jax import sweep, sweep_cli, sweep_report, sweep_store
+from tether_jax import cli, sweep, sweep_cli, sweep_report, sweep_store
 from tether_jax.sweep import (
     Grid,
     LogNormal,
@@ -89,6 +93,19 @@ def table_columns(table) -> dict:
 
 def snapshot(folder: Path) -> dict:
     return {p.name: p.read_bytes() for p in sorted(folder.iterdir()) if p.is_file()}
+
+
+def with_dispersions(*lines: str, samples: int = 7) -> str:
+    """SHORT_TOML with other dispersions (TOML lines) and sample count."""
+    head = SHORT_TOML.split("[dispersions]")[0].replace("samples = 7", f"samples = {samples}")
+    return head + "[dispersions]\n" + "".join(f"{line}\n" for line in lines)
+
+
+def one_tether_jax_line(err: str) -> str:
+    """The only line of stderr written by tether-jax (no traceback anywhere)."""
+    ours = [line for line in err.splitlines() if line.startswith("tether-jax")]
+    assert len(ours) == 1 and "Traceback" not in err, err
+    return ours[0]
 
 
 @pytest.fixture(scope="module")
@@ -221,6 +238,17 @@ BAD_SPECS = [
     (dict(set={"params.L_final": 200e3}), "L_final must be < L_initial"),
     (dict(solver={"name": "rk4"}), "name must be one of"),
     (dict(solver={"rtol": -1e-6}), "rtol must be > 0"),
+    # a dispersion whose whole range is invalid (every sample would be invalid_input)
+    (dict(dispersions={"params.eccentricity": {"dist": "uniform", "low": 1.0, "high": 2.0}}),
+     "dispersions.'params.eccentricity': every value of its range is invalid"),
+    (dict(dispersions={"params.m_s": {"dist": "grid", "values": [-1.0, 0.0]}}),
+     "dispersions.'params.m_s': every value of its range is invalid"),
+    (dict(dispersions={"params.m_s": {"dist": "normal", "mean": -1.0, "std": 0.1,
+                                      "mode": "scale"}}),
+     "dispersions.'params.m_s': every value of its range is invalid"),
+    (dict(dispersions={"params.L_final": {"dist": "uniform", "low": 200e3, "high": 300e3,
+                                          "mode": "offset"}}),
+     "dispersions.'params.L_final': every value of its range is invalid"),
 ]  # fmt: skip
 
 
@@ -235,6 +263,30 @@ def test_bad_spec_is_rejected_before_any_compute(changes, needle, tmp_path, monk
                         tmp_path / "out", progress=False)  # fmt: skip
     assert needle in str(e.value) and str(e.value).startswith("bad.toml: ")
     assert not (tmp_path / "out").exists()
+
+
+def test_impossible_dispersion_range_is_one_line_naming_field_range_and_reason(
+    tmp_path, capsys, monkeypatch
+):
+    def no_compute(*a, **k):
+        raise AssertionError("compute started")
+
+    monkeypatch.setattr(sweep, "run_chunk", no_compute)
+    f = tmp_path / "ecc.toml"
+    ecc = '"params.eccentricity" = { dist = "uniform", low = 1, high = 2 }'
+    f.write_text(with_dispersions(ecc))
+    rc = cli.main(["sweep", str(f), "--out", str(tmp_path / "out"), "--no-progress"])
+    line = one_tether_jax_line(capsys.readouterr().err)
+    assert rc == 2
+    assert line.startswith(f"tether-jax: error: {f}: dispersions.'params.eccentricity': ")
+    assert "probed 9 points of the uniform law, from 1 to 2" in line
+    assert "eccentricity" in line.split("):", 1)[1]  # the validation message follows
+    assert not (tmp_path / "out").exists()
+    # a range that is partly valid is accepted (its invalid draws are invalid_input rows)
+    partly = {"params.eccentricity": Uniform(low=0.5, high=1.5)}
+    assert SweepSpec(scenario="fig4", samples=1, seed=0, dispersions=partly).dispersions
+    grid = {"params.L_final": Grid(values=[-5.0, -1.0, 15e3])}  # one valid grid point
+    assert SweepSpec(scenario="fig4", samples=1, seed=0, dispersions=grid).dispersions
 
 
 def test_bad_toml_file_and_overrides(spec, tmp_path):
@@ -516,6 +568,116 @@ def test_store_crash_points_never_lose_or_duplicate(spec, tmp_path, monkeypatch)
     assert set(snapshot(out)) == set(before)
 
 
+def damage(path: Path, how: str) -> bytes:
+    """Damage a part file: "overwrite" 300 bytes in its middle (size unchanged),
+    "truncate" it, or "delete" it.  Returns the damaged bytes (b"" when deleted)."""
+    data = bytearray(path.read_bytes())
+    if how == "delete":
+        path.unlink()
+        return b""
+    if how == "truncate":
+        data = data[: len(data) // 2]
+    else:
+        m = len(data) // 2
+        data[m : m + 300] = bytes(b ^ 0xFF for b in data[m : m + 300])
+    path.write_bytes(bytes(data))
+    return bytes(data)
+
+
+def test_damaged_parts_are_refused_by_readers_and_moved_aside_by_writers(spec, tmp_path, capsys):
+    out = tmp_path / "store"
+    with SweepStore.create_or_resume(out, spec) as st:
+        for chunk in ([0, 1], [2, 3], [4, 5], [6]):
+            st.commit(fake_columns(chunk), spec)
+    good = (out / "part-000000.parquet").read_bytes()
+    sizes = [p["bytes"] for p in SweepStore.open(out).parts]
+    hows = {"part-000001.parquet": "overwrite", "part-000002.parquet": "truncate"}
+    hows["part-000003.parquet"] = "delete"
+    bad = {name: damage(out / name, how) for name, how in hows.items()}
+    assert len(bad["part-000001.parquet"]) == sizes[1]
+    before = snapshot(out)
+    # readers: one line naming every damaged part and the repair; nothing is changed
+    readers = (SweepStore.read, SweepStore.verify)
+    for read in readers:
+        with pytest.raises(StoreError) as e:
+            read(SweepStore.open(out))
+        msg = str(e.value)
+        assert "\n" not in msg and msg.startswith(f"{out}: damaged store: ")
+        assert "part-000001.parquet fails its SHA-256 checksum" in msg
+        assert "part-000002.parquet has " in msg and "part-000003.parquet is missing" in msg
+        assert "part-000000" not in msg and "re-run the same 'tether-jax sweep' command" in msg
+    assert snapshot(out) == before
+    # a writer moves the damaged parts aside (renamed, not deleted) and drops them
+    capsys.readouterr()
+    with SweepStore.create_or_resume(out, spec) as st:
+        assert st.done_samples().tolist() == [0, 1]
+        assert st.repaired == list(hows)
+        lines = capsys.readouterr().err.splitlines()
+        assert len(lines) == 3 and all(x.startswith("tether-jax: warning: ") for x in lines)
+        size = f"(has {len(bad['part-000002.parquet']):,} bytes, _manifest.json says {sizes[2]:,})"
+        whys = ("(fails its SHA-256 checksum) moved to _damaged/", f"{size} moved to _damaged/")
+        whys += ("(is missing) dropped from _manifest.json",)
+        for line, name, why in zip(lines, hows, whys, strict=True):
+            assert f"damaged part {name} " in line and why in line, line
+        assert "its 2 sample(s) 2..3 are to be computed again" in lines[0]
+        aside = {
+            p.name.split(".parquet.")[0] + ".parquet": p.read_bytes()
+            for p in (out / "_damaged").iterdir()
+        }
+        assert aside == {k: v for k, v in bad.items() if hows[k] != "delete"}
+        assert (out / "part-000000.parquet").read_bytes() == good  # untouched
+        assert [p["file"] for p in st.parts] == ["part-000000.parquet"]
+        for chunk in ([2, 3], [4, 5], [6]):  # their samples are to do again
+            st.commit(fake_columns(chunk), spec)
+    st = SweepStore.open(out)
+    st.verify()
+    assert st.read().column("sample").to_pylist() == list(range(7))
+    assert (out / "part-000000.parquet").read_bytes() == good
+    with SweepStore.create_or_resume(out, spec):  # nothing damaged any more: no message
+        pass
+    assert capsys.readouterr().err == ""
+    # damaged again the same way: a second copy is moved aside beside the first one
+    damage(out / "part-000001.parquet", "overwrite")
+    with SweepStore.create_or_resume(out, spec) as st:
+        assert st.done_samples().tolist() == [0, 1, 4, 5, 6]
+    assert len(list((out / "_damaged").iterdir())) == 3
+
+
+def test_resume_recomputes_a_damaged_part_bit_for_bit(spec, reference, tmp_path, capsys):
+    ref_out, ref = reference
+    out = tmp_path / "store"
+    shutil.copytree(ref_out, out)
+    ref_parts = {p["file"]: p["sha256"] for p in SweepStore.open(ref_out).parts}
+    good = (out / "part-000000.parquet").read_bytes()
+    bad = damage(out / "part-000001.parquet", "overwrite")  # the same size
+    assert len(bad) == (ref_out / "part-000001.parquet").stat().st_size
+    before = snapshot(out)
+    # the report refuses it in one line (exit code 2), names the part, changes nothing
+    assert cli.main(["report", str(out)]) == 2
+    line = one_tether_jax_line(capsys.readouterr().err)
+    assert line.startswith(f"tether-jax: error: {out}: damaged store: part-000001.parquet ")
+    assert "part-000000" not in line and "re-run the same 'tether-jax sweep' command" in line
+    assert snapshot(out) == before and not (out / "_report").exists()
+    # the same sweep command moves it aside and recomputes its chunk, and only that one
+    f = tmp_path / "short.toml"
+    f.write_text(SHORT_TOML)
+    rc = cli.main(["sweep", str(f), "--out", str(out), "--no-progress", "--json"])
+    captured = capsys.readouterr()
+    assert rc == 0
+    res = json.loads(captured.out)
+    assert (res["already_done"], res["computed"], res["chunks"]) == (4, 3, 1)
+    assert res["repaired_parts"] == ["part-000001.parquet"] and res["warning"] is None
+    line = one_tether_jax_line(captured.err)
+    assert line.startswith(f"tether-jax: warning: {out}: damaged part part-000001.parquet ")
+    assert "its 3 sample(s) 4..6 are to be computed again" in line
+    assert (out / "part-000000.parquet").read_bytes() == good  # the good part untouched
+    [aside] = (out / "_damaged").iterdir()
+    assert aside.name.startswith("part-000001.parquet.") and aside.read_bytes() == bad
+    assert_columns_equal(table_columns(sweep_store.read_results(out)), ref)
+    assert {p["file"]: p["sha256"] for p in SweepStore.open(out).parts} == ref_parts
+    assert cli.main(["report", str(out), "--out", str(tmp_path / "report")]) == 0
+
+
 def test_resume_after_ctrl_c_equals_uninterrupted(spec, reference, tmp_path):
     ref_out, ref = reference
     out = tmp_path / "store"
@@ -600,6 +762,8 @@ def test_cli_sweep_then_report(tmp_path, capsys):
     res = json.loads(capsys.readouterr().out)
     assert (res["samples"], res["computed"], res["chunk"]) == (3, 3, 4)
     assert res["status_counts"]["reached_final_length"] == 3
+    assert (res["invalid"], res["invalid_fraction"], res["warning"]) == (0, 0.0, None)
+    assert res["repaired_parts"] == []
     args = parser().parse_args(["report", str(out), "--worst", "2"])
     assert args.func(args) == 0
     assert "P(slack) = 0" in capsys.readouterr().out
@@ -608,6 +772,7 @@ def test_cli_sweep_then_report(tmp_path, capsys):
     for needle in ("P(slack)", "Quantiles", "total impulse", "Highest total impulse",
                    "params.m_s", "![", "map.png"):  # fmt: skip
         assert needle in md
+    assert "Warning" not in md
     for png in ("histograms.png", "impulse_vs_min_tension.png", "map.png"):
         assert (rep / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     summary = json.loads((rep / "summary.json").read_text())
@@ -620,6 +785,56 @@ def test_cli_sweep_then_report(tmp_path, capsys):
     args = parser().parse_args(["report", str(out), "--color", "nonsense"])
     with pytest.raises(sweep_report.ReportError, match="unknown column 'nonsense'"):
         args.func(args)
+
+
+def test_output_paths_that_cannot_be_created_are_one_line(reference, tmp_path, capsys, monkeypatch):
+    def no_compute(*a, **k):
+        raise AssertionError("compute started")
+
+    monkeypatch.setattr(sweep, "run_chunk", no_compute)
+    monkeypatch.setattr(sweep_report, "statistics", no_compute)
+    f = tmp_path / "short.toml"
+    f.write_text(SHORT_TOML)
+    (tmp_path / "file").write_text("x")
+    for out, why in (
+        ("/proc/x", "/proc/x: cannot create the output folder ("),
+        (f"{tmp_path}/file/sub", f"{tmp_path}/file is not a folder"),
+    ):
+        rc = cli.main(["sweep", str(f), "--out", out, "--no-progress"])
+        line = one_tether_jax_line(capsys.readouterr().err)
+        assert rc == 2 and line.startswith(f"tether-jax: error: {out}: ") and why in line, line
+    assert (tmp_path / "file").read_text() == "x"
+    rc = cli.main(["report", str(reference[0]), "--out", "/proc/x"])
+    line = one_tether_jax_line(capsys.readouterr().err)
+    assert rc == 2 and line.startswith("tether-jax: error: /proc/x: cannot write the report")
+
+
+def test_mostly_invalid_sweep_says_so(tmp_path, capsys):
+    # 2 of 3 samples draw a negative final length: more than INVALID_WARN_FRACTION
+    f = tmp_path / "mostly-invalid.toml"
+    f.write_text(
+        with_dispersions(
+            '"params.L_final" = { dist = "grid", values = [15e3, -5.0, -6.0] }', samples=3
+        )
+    )
+    out = tmp_path / "store"
+    run = sweep.run_sweep(sweep.load_spec(f), out, progress=False)
+    assert (run.samples, run.invalid, run.status_counts["invalid_input"]) == (3, 2, 2)
+    assert run.invalid_fraction == pytest.approx(2 / 3) and "2 of 3 samples (66.7%)" in run.warning
+    # the CLI says so even when it has nothing left to compute (the store's fraction)
+    assert cli.main(["sweep", str(f), "--out", str(out), "--no-progress", "--json"]) == 0
+    captured = capsys.readouterr()
+    res = json.loads(captured.out)
+    assert (res["computed"], res["invalid"], res["invalid_fraction"]) == (0, 2, 0.666667)
+    line = one_tether_jax_line(captured.err)
+    assert line == f"tether-jax: warning: {res['warning']}" and "invalid_input" in line
+    assert cli.main(["report", str(out)]) == 0
+    line = one_tether_jax_line(capsys.readouterr().err)
+    assert line.startswith(f"tether-jax: warning: {out}: 2 of 3 samples (66.7%) are invalid_input")
+    md = (out / "_report" / "report.md").read_text().split("## Outcomes")[0]
+    assert "> **Warning:** 2 of 3 samples (66.7%) are invalid_input (more than 10%)" in md
+    summary = json.loads((out / "_report" / "summary.json").read_text())
+    assert summary["invalid_fraction"] == pytest.approx(2 / 3)
 
 
 def test_report_statistics_on_known_outcomes():

@@ -2,11 +2,12 @@
 
 A real `LocalCluster` of 2 worker processes (the `--cluster local` one, pinned to one CPU
 each) runs the short Fig. 4 spec of test_sweep.py (100 km -> 15 km, chunks of 4); the
-rows must be the embedded run's bit for bit, after a resume, a Ctrl-C and a worker killed
-with SIGKILL in the middle of a chunk.  Every cluster run uses the chunk-of-4 program, so
-each worker compiles it once (in parallel with this process, which computes the local
+rows must be the embedded run's bit for bit, after a resume, a Ctrl-C, a worker killed
+with SIGKILL in the middle of a chunk's integration (0.3 s into its compiled solve), and
+one killed as its chunk starts.  Every cluster run uses the chunk-of-4 program, so each
+worker compiles it once (in parallel with this process, which computes the local
 reference in a thread meanwhile); the worker-killing tests come last, as a restarted
-worker is cold.  About 45-90 s on the 2-core development machine, mostly compilation.
+worker is cold.  About 60-120 s on the 2-core development machine, mostly compilation.
 """
 
 import json
@@ -15,6 +16,7 @@ import re
 import signal
 import sys
 import threading
+import time
 from collections import Counter
 from pathlib import Path
 
@@ -255,6 +257,92 @@ def test_pure_helpers():
 
 
 # ---- a worker killed in the middle of the sweep (last: the restarted worker is cold) ---
+
+KEY = sweep_cluster.KEY_PREFIX
+KILL_DELAY_S = 0.3  # into the chunk's solve, which takes ~1.2-1.5 s on a pinned core here
+
+
+def kill_mid_solve_plugin(first: int, log: Path, marker: Path, delay: float = KILL_DELAY_S):
+    """A worker plugin that logs ("key pid event time") each chunk a worker starts executing
+    ("start") and the start and end of its solve ("solve", "solved"), and SIGKILLs its own
+    worker process `delay` s after the solve of the chunk starting at `first` started,
+    the first time that chunk runs.  It wraps `sweep._runner` on the worker, so the solve
+    is the chunk's real, compiled one; a worker that has not run a chunk yet first runs
+    the solve once to compile it ("compile"), so that the kill lands in the integration,
+    not in the compilation.  (A local class: pickled by value.)"""
+    from distributed import WorkerPlugin
+
+    prefix = sweep_cluster.chunk_key(first, "")
+
+    class KillMidSolve(WorkerPlugin):
+        def setup(self, worker):
+            self.key, self.real = "", sweep._runner
+            sweep._runner = self.runner
+
+        def teardown(self, worker):
+            sweep._runner = self.real
+
+        def transition(self, key, start, finish, **kwargs):
+            if finish == "executing" and str(key).startswith(sweep_cluster.KEY_PREFIX):
+                self.key = str(key)
+                self.log("start")
+
+        def log(self, event):
+            with open(log, "a") as f:
+                f.write(f"{self.key} {os.getpid()} {event} {time.time():.3f}\n")
+
+        def runner(self, solver, devices):
+            warm = (solver, devices) in sweep._RUNNERS
+            run = self.real(solver, devices)
+
+            def solve(*inputs):
+                if self.key.startswith(prefix) and self.arm():
+                    if not warm:
+                        self.log("compile")
+                        run(*inputs)
+                    threading.Timer(delay, os.kill, (os.getpid(), signal.SIGKILL)).start()
+                self.log("solve")
+                out = run(*inputs)
+                self.log("solved")
+                return out
+
+            return solve
+
+        def arm(self):
+            try:
+                os.close(os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+                return True
+            except FileExistsError:
+                return False
+
+    return KillMidSolve()
+
+
+def test_worker_killed_mid_integration_costs_only_its_chunk(started, spec, reference, tmp_path):
+    client = started[0]
+    log, marker, out = tmp_path / "events.log", tmp_path / "killed", tmp_path / "store"
+    client.wait_for_workers(2, timeout=120)  # one chunk per worker (none queued behind)
+    pids = set(client.run(os.getpid).values())
+    client.register_plugin(kill_mid_solve_plugin(4, log, marker), name="test-kill-mid-solve")
+    try:
+        run = sweep_cluster.run_sweep_cluster(spec, out, client, progress=False)
+    finally:
+        client.unregister_worker_plugin("test-kill-mid-solve")
+        client.wait_for_workers(2, timeout=120)  # the killed one restarted, for the next test
+    assert marker.exists()
+    events = [line.split() for line in log.read_text().splitlines()]
+    starts = Counter(int(key.split("-")[3]) for key, _, event, _ in events if event == "start")
+    assert starts == {0: 1, 4: 2}, events  # only the killed chunk was computed again
+    chunk4 = [(pid, event) for key, pid, event, _ in events if key.startswith(f"{KEY}-4-")]
+    killed = chunk4[0][0]  # the first worker that ran it
+    mine = [event for pid, event in chunk4 if pid == killed]
+    assert mine[-1] == "solve", events  # killed while integrating: its solve never ended
+    assert int(killed) in pids
+    with pytest.raises(ProcessLookupError):
+        os.kill(int(killed), 0)  # that worker process is gone
+    assert (run.computed, run.chunks) == (7, 2)
+    assert_columns_equal(table_columns(sweep_store.read_results(out)), reference)
+    assert parts_by_samples(out) == parts_by_samples(started[1])
 
 
 def kill_once_plugin(first: int, log: Path, marker: Path):

@@ -69,7 +69,9 @@ results are the same bits for every chunk size and order (the members of a vmapp
 solve never interact), and on N devices too (each device runs the one-device program on
 its share of the chunk, from its own thread).  Every sample gets a
 `SampleStatus`: a draw that makes an invalid `Params`/`Scenario` (e.g. a negative mass)
-is not simulated and gets INVALID_INPUT with the validation message, and a failing or
+is not simulated and gets INVALID_INPUT with the validation message (a dispersion whose
+whole range is invalid is refused by the spec; a run whose store holds more than
+`INVALID_WARN_FRACTION` invalid rows says so in `SweepRun.warning`), and a failing or
 diverging member never changes the others (but one that grinds to max_steps makes its
 chunk take that many steps).  Results go chunk by chunk to a `SweepStore`
 (`tether_jax.sweep_store`): Parquet parts plus a manifest, resumable after Ctrl-C or
@@ -515,7 +517,9 @@ _SPEC_KEYS = ("scenario", "samples", "seed", "chunk", "set", "options", "solver"
 @dataclass(frozen=True, kw_only=True)
 class SweepSpec:
     """A Monte Carlo sweep.  Construction validates everything (field names against the
-    scenario, distribution parameters, counts) and raises `SweepSpecError`.
+    scenario, distribution parameters, counts, and that each dispersion can draw a valid
+    value: its `PROBE_QUANTILES`, or grid points, set on the preset alone must not all
+    fail validation) and raises `SweepSpecError`.
 
     `samples` and `chunk` are how much and how to run, not what: a store written with one
     can be resumed or extended with another (see `identity`)."""
@@ -566,7 +570,7 @@ class SweepSpec:
             if not isinstance(d, _Dist):
                 raise SweepSpecError(f"dispersions.{path!r}: expected a distribution, got {d!r}")
             d.check(f"dispersions.{path!r}")
-            resolve_field(path, preset)
+            _check_reachable(path, d, resolve_field(path, preset), preset)
             disp[path] = d
         object.__setattr__(self, "dispersions", disp)
 
@@ -727,6 +731,59 @@ def validate_inputs(inputs) -> None:
     visit(inputs)
 
 
+PROBE_QUANTILES = (1e-9, 1e-3, 0.05, 0.25, 0.5, 0.75, 0.95, 1 - 1e-3, 1 - 1e-9)
+
+
+def _apply_mode(mode: str, preset: float, x):
+    """The field's value for the draw(s) x: x ("absolute"), preset + x ("offset") or
+    preset * x ("scale")."""
+    if mode == "offset":
+        return preset + x
+    if mode == "scale":
+        return preset * x
+    return x
+
+
+def _probe_values(d: Distribution, preset: float) -> np.ndarray:
+    """Values (after `mode`) spanning the support of `d`: every grid point, or the
+    quantiles `PROBE_QUANTILES` of the other laws."""
+    if isinstance(d, Grid):
+        x = d.points()
+    else:
+        x = np.array([d.quantile(u) for u in PROBE_QUANTILES], dtype=np.float64)
+    return np.asarray(_apply_mode(d.mode, preset, x), dtype=np.float64)
+
+
+def _invalid_rows(inputs, rows: int) -> dict[int, str]:
+    """{row: validation message} of the invalid rows among the first `rows` of a batch:
+    one batched check when the whole batch is valid, else one check per row."""
+    try:
+        validate_inputs(inputs)
+        return {}
+    except ValueError:
+        pass
+    invalid = {}
+    for r in range(rows):
+        try:
+            validate_inputs(_row(inputs, r))
+        except ValueError as e:
+            invalid[r] = str(e)
+    return invalid
+
+
+def _check_reachable(path: str, d: Distribution, target: Target, preset) -> None:
+    """Refuse a dispersion whose whole range is invalid: its `_probe_values`, each set on
+    the preset alone, all fail `validate_inputs` (every sample would be INVALID_INPUT)."""
+    values = _probe_values(d, float(target.get(preset)))
+    invalid = _invalid_rows(target.set(_broadcast(preset, len(values)), values), len(values))
+    if len(invalid) == len(values):
+        raise SweepSpecError(
+            f"dispersions.{path!r}: every value of its range is invalid (probed "
+            f"{len(values)} points of the {d.kind} law, from {np.min(values):.6g} to "
+            f"{np.max(values):.6g}): {invalid[0]}"
+        )
+
+
 # ---- sampling ------------------------------------------------------------------------
 
 
@@ -767,13 +824,7 @@ def sample_values(spec: SweepSpec, indices, base=None) -> dict[str, np.ndarray]:
     x = draw(spec, indices)
     out = {}
     for k, d in spec.dispersions.items():
-        preset = float(resolve_field(k, base).get(base))
-        if d.mode == "offset":
-            out[k] = preset + x[k]
-        elif d.mode == "scale":
-            out[k] = preset * x[k]
-        else:
-            out[k] = x[k]
+        out[k] = _apply_mode(d.mode, float(resolve_field(k, base).get(base)), x[k])
     return out
 
 
@@ -835,15 +886,7 @@ def make_batch(spec: SweepSpec, indices, size: int | None = None, base=None) -> 
     inputs = _broadcast(base, size)
     for k, t in targets.items():
         inputs = t.set(inputs, values[k], rows=slice(0, n))
-    invalid: dict[int, str] = {}
-    try:
-        validate_inputs(inputs)
-    except ValueError:
-        for r in range(n):
-            try:
-                validate_inputs(_row(inputs, r))
-            except ValueError as e:
-                invalid[r] = str(e)
+    invalid = _invalid_rows(inputs, n)
     good = [r for r in range(n) if r not in invalid]
     fill = _row(inputs, good[0]) if good else base
     for r in list(invalid) + list(range(n, size)):  # invalid rows and padding
@@ -1146,12 +1189,17 @@ class _StopRequest:
             self._old = None
 
 
+INVALID_WARN_FRACTION = 0.10  # a store with more invalid_input rows than this is flagged
+
+
 @dataclass
 class SweepRun:
     """What `run_sweep` (or `sweep_cluster.run_sweep_cluster`) did: the store, how many
     samples it holds, how many this call computed, in how many chunks, the time spent
     computing (on a cluster: wall time from the first submission to the last commit),
-    and the status counts."""
+    the status counts of this call, the INVALID_INPUT rows of the whole store
+    (`invalid`; `warning` says so above `INVALID_WARN_FRACTION`), and the damaged parts
+    that were moved aside and recomputed (`repaired`)."""
 
     path: Path
     samples: int
@@ -1164,10 +1212,28 @@ class SweepRun:
     chunk: int
     workers: int = 0  # Dask workers (0: the embedded, in-process run)
     cluster: str | None = None  # the Dask scheduler's address, or None
+    invalid: int = 0  # INVALID_INPUT rows in the whole store (of `samples`)
+    repaired: list[str] = field(default_factory=list)  # damaged parts moved aside, redone
 
     @property
     def rate(self) -> float:
         return self.computed / self.seconds if self.seconds > 0 else float("nan")
+
+    @property
+    def invalid_fraction(self) -> float:
+        return self.invalid / self.samples if self.samples else 0.0
+
+    @property
+    def warning(self) -> str | None:
+        """One line when more than `INVALID_WARN_FRACTION` of the rows are invalid."""
+        if self.invalid_fraction <= INVALID_WARN_FRACTION:
+            return None
+        return (
+            f"{self.invalid:,} of {self.samples:,} samples ({self.invalid_fraction:.1%}) in "
+            f"{self.path}/ are invalid_input (more than {INVALID_WARN_FRACTION:.0%}): their "
+            f"drawn values fail validation and were not simulated; the 'error' column says "
+            f"why (tether-jax report {self.path})"
+        )
 
 
 def with_overrides(spec: SweepSpec, *, samples: int | None = None,
@@ -1208,9 +1274,11 @@ def run_sweep(spec: SweepSpec, out, *, samples: int | None = None, chunk: int | 
     store, which must be new, empty, or hold this same sweep (same `spec.identity()`);
     otherwise `SweepSpecError`/`StoreError` and nothing is touched.
     Samples already in the store are skipped; the rest run in chunks, each committed
-    atomically.  The first Ctrl-C (SIGINT, in the main thread) lets the chunk in flight
-    finish and be committed, then raises KeyboardInterrupt; a second one aborts that chunk;
-    kill -9 loses at most the chunk in flight.  Running the same call again resumes.
+    atomically.  A committed part that fails its checksum (or size, or is missing) is
+    moved aside to `_damaged/` and its samples are computed again (one line on stderr).
+    The first Ctrl-C (SIGINT, in the main thread) lets the chunk in flight finish and be
+    committed, then raises KeyboardInterrupt; a second one aborts that chunk; kill -9
+    loses at most the chunk in flight.  Running the same call again resumes.
     `on_chunk(info)` is called after each commit.
     """
     from . import sweep_store
@@ -1252,6 +1320,7 @@ def run_sweep(spec: SweepSpec, out, *, samples: int | None = None, chunk: int | 
         return SweepRun(path=store.path, samples=store.n_rows, done_before=len(done),
                         computed=int(sum(counts.values())), chunks=n_chunks,
                         seconds=seconds, status_counts=counts, devices=len(devices),
-                        chunk=size)  # fmt: skip
+                        chunk=size, invalid=store.invalid_rows(),
+                        repaired=list(store.repaired))  # fmt: skip
     finally:
         store.close()

@@ -4,7 +4,8 @@
 parser.  Bad input raises `ValueError` subclasses (spec, store, report errors), which the
 main entry point prints as one line with exit code 2; a chunk failing on a Dask cluster
 (`--cluster`) is one line with exit code 1.  Ctrl-C leaves every committed chunk in the
-store and the same command resumes.
+store and the same command resumes.  Warnings (a damaged part moved aside and recomputed,
+more than `sweep.INVALID_WARN_FRACTION` invalid rows) are one line each on stderr.
 """
 
 from __future__ import annotations
@@ -81,7 +82,13 @@ def cmd_sweep(args) -> int:
         "seconds": round(run.seconds, 3),
         "samples_per_second": None if run.computed == 0 else round(run.rate, 4),
         "status_counts": run.status_counts,
+        "invalid": run.invalid,
+        "invalid_fraction": round(run.invalid_fraction, 6),
+        "repaired_parts": run.repaired,
+        "warning": run.warning,
     }
+    if run.warning is not None:
+        print(f"tether-jax: warning: {run.warning}", file=sys.stderr)
     if args.json:
         print(json.dumps(result))
     else:
@@ -100,17 +107,20 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from .sweep_report import load, statistics, write_report
+    from .sweep_report import _invalid_note, _write_report
 
-    path = write_report(args.results, args.out, x=args.x, y=args.y, color=args.color,
-                        worst=args.worst)  # fmt: skip
-    cols, meta = load(args.results)
-    stats = statistics(cols, [k for k in meta.get("inputs", []) if k in cols], args.worst)
+    path, stats = _write_report(
+        args.results, args.out, x=args.x, y=args.y, color=args.color, worst=args.worst
+    )
     q = stats["quantiles_reached"].get("impulse_total_Ns", {})
+    warning = _invalid_note(stats)
+    if warning is not None:
+        print(f"tether-jax: warning: {args.results}: {warning}", file=sys.stderr)
     if args.json:
         print(json.dumps({"report": str(path), "samples": stats["samples"],
                           "p_slack": stats["p_slack"],
-                          "impulse_total_Ns_median": q.get("q50")}))  # fmt: skip
+                          "impulse_total_Ns_median": q.get("q50"),
+                          "invalid_fraction": stats["invalid_fraction"]}))  # fmt: skip
     else:
         lo, hi = stats["p_slack_ci95"]
         med = "n/a (none reached)" if "q50" not in q else f"{q['q50']:.5g} N s"

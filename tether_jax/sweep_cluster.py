@@ -364,6 +364,8 @@ def run_sweep_cluster(spec: SweepSpec, out, client, *, samples: int | None = Non
                         computed=int(sum(counts.values())), chunks=n_chunks,
                         seconds=time.perf_counter() - t0, status_counts=counts,
                         devices=sum(i["devices"] for i in infos.values()), chunk=size,
-                        workers=len(infos), cluster=client.scheduler.address)  # fmt: skip
+                        workers=len(infos), cluster=client.scheduler.address,
+                        invalid=store.invalid_rows(),
+                        repaired=list(store.repaired))  # fmt: skip
     finally:
         store.close()

@@ -4,7 +4,10 @@
 dataset): `report.md`, `summary.json`, `histograms.png`, `impulse_vs_min_tension.png`
 and `map.png` (two dispersed inputs coloured by an outcome).  Probabilities are over
 the simulated samples (INVALID_INPUT excluded) with a Wilson 95 % interval; quantiles of
-impulse, time and tension are over the samples that reached the final length.
+impulse, time and tension are over the samples that reached the final length.  When more
+than `sweep.INVALID_WARN_FRACTION` of the rows are INVALID_INPUT, report.md opens with a
+warning saying how many.  A damaged store (a part failing its checksum) is refused with
+one line naming the parts (`sweep_store.StoreError`); re-running the sweep repairs it.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .sweep import SUMMARY_UNITS, SampleStatus
+from .sweep import INVALID_WARN_FRACTION, SUMMARY_UNITS, SampleStatus
 
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95, 0.99)
 QUANTITIES = (  # column, label, unit, factor from SI
@@ -84,6 +87,7 @@ def statistics(cols: dict, inputs: list[str], worst: int = 5) -> dict:
         "samples": n,
         "simulated": n_sim,
         "status_counts": counts,
+        "invalid_fraction": counts["invalid_input"] / n if n else 0.0,
         "p_slack": k_slack / n_sim if n_sim else math.nan,
         "p_slack_ci95": wilson(k_slack, n_sim),
         "p_failure": k_fail / n_sim if n_sim else math.nan,
@@ -93,6 +97,20 @@ def statistics(cols: dict, inputs: list[str], worst: int = 5) -> dict:
         "inputs": {k: _range(cols[k]) for k in inputs if k in cols},
         "worst": _worst_cases(cols, inputs, worst),
     }
+
+
+def _invalid_note(stats: dict) -> str | None:
+    """One line when more than `INVALID_WARN_FRACTION` of the samples are invalid."""
+    fraction = stats.get("invalid_fraction", 0.0)
+    if fraction <= INVALID_WARN_FRACTION:
+        return None
+    k, n = stats["status_counts"]["invalid_input"], stats["samples"]
+    return (
+        f"{k:,} of {n:,} samples ({fraction:.1%}) are invalid_input (more "
+        f"than {INVALID_WARN_FRACTION:.0%}): their drawn values fail validation and were not "
+        f"simulated (the 'error' column says why); the statistics cover the "
+        f"{stats['simulated']:,} simulated samples only"
+    )
 
 
 def _quantiles(cols, mask):
@@ -290,6 +308,7 @@ def render(stats: dict, meta: dict, figures: dict, inputs: list[str]) -> str:
         f"Seed {spec.get('seed')}, spec hash `{str(meta.get('spec_hash', ''))[:16]}`, "
         f"tether_jax {versions.get('tether_jax', '?')}, jax {versions.get('jax', '?')}.",
         "",
+        *([f"> **Warning:** {note}", ""] if (note := _invalid_note(stats)) else []),
         "## Outcomes",
         "",
         _table(["status", "samples", "fraction"],
@@ -355,9 +374,14 @@ def write_report(
     """Write report.md, summary.json and the PNGs for the store (or Parquet file) at
     `path` into `out` (default: path/_report).  x, y: the two inputs of the map (default:
     the first two dispersed fields); color: the outcome column colouring it.  For a single
-    Parquet file the default folder is `_<file stem>_report` beside it."""
-    from .sweep_store import _write_atomic
+    Parquet file the default folder is `_<file stem>_report` beside it.  Raises
+    `ReportError` (one line) when `out` cannot be created, and `StoreError` when the
+    store is damaged."""
+    return _write_report(path, out, x=x, y=y, color=color, worst=worst)[0]
 
+
+def _write_report(path, out=None, *, x=None, y=None, color="impulse_total_Ns", worst=5):
+    """`write_report`, returning (path of report.md, the statistics)."""
     path = Path(path)
     cols, meta = load(path)
     inputs = [k for k in meta.get("inputs", []) if k in cols]
@@ -368,16 +392,36 @@ def write_report(
     if out is None:  # "_" keeps the report out of the Parquet dataset
         out = path / "_report" if path.is_dir() else path.with_name(f"_{path.stem}_report")
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    try:  # before any statistics or plot
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise _cannot_write(out, e) from None
     stats = statistics(cols, inputs, worst)
+    axes = [a for a in (x, y) if a is not None]
+    axes += [k for k in inputs if k not in axes][: 2 - len(axes)]
+    try:
+        _write_files(out, cols, meta, stats, inputs, axes, color)
+    except OSError as e:
+        raise _cannot_write(out, e) from None
+    return out / "report.md", stats
+
+
+def _cannot_write(out: Path, e: OSError) -> ReportError:
+    return ReportError(
+        f"{out}: cannot write the report there ({e.strerror or e}); choose another --out"
+    )
+
+
+def _write_files(out: Path, cols, meta, stats, inputs, axes, color) -> None:
+    """The PNGs, report.md and summary.json into the folder `out`."""
+    from .sweep_store import _write_atomic
+
     figures = {
         "Outcome histograms": "histograms.png",
         "Total impulse against minimum tension": "impulse_vs_min_tension.png",
     }
     plot_histograms(cols, out / "histograms.png")
     plot_impulse_vs_tension(cols, out / "impulse_vs_min_tension.png")
-    axes = [a for a in (x, y) if a is not None]
-    axes += [k for k in inputs if k not in axes][: 2 - len(axes)]
     if len(axes) == 2:
         plot_map(cols, axes[0], axes[1], color, out / "map.png")
         figures[f"{axes[1]} against {axes[0]}, coloured by {color}"] = "map.png"
@@ -385,7 +429,6 @@ def write_report(
     _write_atomic(out / "report.md", md.encode())
     text = json.dumps(_clean(stats), indent=1, allow_nan=False) + "\n"
     _write_atomic(out / "summary.json", text.encode())
-    return out / "report.md"
 
 
 def _clean(v):

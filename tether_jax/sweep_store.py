@@ -16,6 +16,13 @@ written chunk is never read back as complete; a crash between the two renames le
 complete part that is not yet listed, which the next writer adopts after checking its
 spec hash and that its samples are new (no chunk redone, none lost, none duplicated).
 Leftover temp files are deleted when a writer opens the store.
+
+Checksums: the manifest records each part's size and SHA-256.  A writer opening the
+store checks every listed part once; a damaged one (missing, wrong size, wrong SHA-256)
+is moved aside to `_damaged/part-NNNNNN.parquet.<UTC time>` (renamed, never deleted) and
+dropped from the manifest, with one line on stderr, so its samples are to do again and
+the sweep recomputes them; the good parts are not touched.  A reader (`read`, `verify`)
+checks the bytes it reads and refuses a damaged store with one line naming the parts.
 """
 
 from __future__ import annotations
@@ -26,6 +33,7 @@ import hashlib
 import json
 import os
 import re
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +41,7 @@ import numpy as np
 FORMAT = "tether_jax.sweep/1"
 MANIFEST = "_manifest.json"
 LOCK = "_lock"
+DAMAGED = "_damaged"  # damaged parts moved aside by a writer (never deleted)
 TMP_PREFIX = ".tmp-"
 _PART = re.compile(r"^part-(\d{6,})\.parquet$")
 META_PREFIX = "tether_jax.sweep."
@@ -85,6 +94,65 @@ def _sha256(path: Path) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
+
+
+def _check_part(folder: Path, part: dict) -> tuple[bytes | None, str | None]:
+    """(the bytes of a listed part, None) when its file matches its manifest entry (size
+    and SHA-256), else (None, what is wrong)."""
+    try:
+        data = (folder / part["file"]).read_bytes()
+    except FileNotFoundError:
+        return None, "is missing"
+    except OSError as e:
+        return None, f"cannot be read ({e.strerror or e})"
+    if len(data) != part["bytes"]:
+        return None, f"has {len(data):,} bytes, {MANIFEST} says {part['bytes']:,}"
+    if hashlib.sha256(data).hexdigest() != part["sha256"]:
+        return None, "fails its SHA-256 checksum"
+    return data, None
+
+
+def _damaged_message(path: Path, problems: list[str]) -> str:
+    """One line: the damaged parts (the first five) and how to repair the store."""
+    shown = "; ".join(problems[:5]) + (
+        f"; and {len(problems) - 5} more" if len(problems) > 5 else ""
+    )
+    return (
+        f"{path}: damaged store: {shown}; re-run the same 'tether-jax sweep' command "
+        f"(with --out {path}) to move the damaged part(s) aside and compute their "
+        f"samples again"
+    )
+
+
+def _stamp() -> str:
+    """UTC time for the name of a part moved aside, e.g. 20250101T120000Z."""
+    return datetime.datetime.now(datetime.UTC).strftime("%Y%m%dT%H%M%SZ")
+
+
+def _aside_path(folder: Path, name: str, stamp: str) -> Path:
+    """A free path `folder/_damaged/<name>.<stamp>[.k]` for a damaged part."""
+    base = folder / DAMAGED / f"{name}.{stamp}"
+    target, k = base, 0
+    while target.exists():
+        k += 1
+        target = base.with_name(f"{base.name}.{k}")
+    return target
+
+
+def _blocking_file(path: Path) -> Path | None:
+    """The nearest existing ancestor of `path` that is not a folder, if any."""
+    for p in [path, *path.parents]:
+        if p.exists():
+            return None if p.is_dir() else p
+    return None
+
+
+def _cannot_create(path: Path, e: OSError) -> StoreError:
+    blocker = _blocking_file(path)
+    why = f"{blocker} is not a folder" if blocker is not None else (e.strerror or str(e))
+    return StoreError(
+        f"{path}: cannot create the output folder ({why}); choose another output path"
+    )
 
 
 def _runs(samples: np.ndarray) -> list[list[int]]:
@@ -178,6 +246,7 @@ class SweepStore:
         self.path = Path(path)
         self.manifest = manifest
         self._lock = lock
+        self.repaired: list[str] = []  # parts moved aside by this writer (to recompute)
 
     # ---- opening ---------------------------------------------------------------------
     @classmethod
@@ -210,7 +279,10 @@ class SweepStore:
         manifest = _load_manifest(path) if manifest_path.exists() else None
         if manifest is not None:
             _check_same_sweep(path, manifest, spec)
-        path.mkdir(parents=True, exist_ok=True)
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise _cannot_create(path, e) from None
         lock = _take_lock(path)
         try:
             if manifest is None:
@@ -218,7 +290,13 @@ class SweepStore:
                             "identity": spec.identity(), "spec": spec.to_dict(),
                             "versions": _versions(), "created": _now(), "updated": _now(),
                             "samples": spec.samples, "parts": []}  # fmt: skip
-                _write_atomic(manifest_path, _dump(manifest))
+                try:
+                    _write_atomic(manifest_path, _dump(manifest))
+                except OSError as e:
+                    raise StoreError(
+                        f"{path}: cannot write {MANIFEST} ({e.strerror or e}); "
+                        f"choose another output path"
+                    ) from None
             store = cls(path, manifest, lock)
             store._recover(spec)
             if spec.samples != manifest.get("samples") or spec.to_dict() != manifest["spec"]:
@@ -248,6 +326,19 @@ class SweepStore:
     @property
     def n_rows(self) -> int:
         return int(sum(p["rows"] for p in self.parts))
+
+    def invalid_rows(self) -> int:
+        """Rows with status INVALID_INPUT (counted per part in the manifest; read from the
+        part's status column for a part listed without the count)."""
+        return int(sum(self._invalid_of(p) for p in self.parts))
+
+    def _invalid_of(self, part: dict) -> int:
+        if "invalid" in part:
+            return int(part["invalid"])
+        import pyarrow.parquet as pq
+
+        status = pq.read_table(self.path / part["file"], columns=["status"]).column("status")
+        return _count_invalid(status.to_numpy())
 
     def done_samples(self) -> np.ndarray:
         """Sorted indices of the samples in committed parts."""
@@ -283,7 +374,8 @@ class SweepStore:
         os.replace(tmp, final)
         _fsync_dir(self.path)
         self.parts.append({"file": name, "rows": len(samples), "bytes": size,
-                           "sha256": digest, "samples": _runs(samples)})  # fmt: skip
+                           "sha256": digest, "samples": _runs(samples),
+                           "invalid": _count_invalid(columns["status"])})  # fmt: skip
         self.manifest["updated"] = _now()
         self._write_manifest()
         return name
@@ -297,24 +389,16 @@ class SweepStore:
         return max(seqs, default=-1) + 1
 
     def _recover(self, spec) -> None:
-        """Delete temp files; check listed parts exist with their size; adopt complete,
-        unlisted parts of this sweep (a crash between part rename and manifest write)."""
+        """Delete temp files; move damaged listed parts aside (`_drop_damaged`); adopt
+        complete, unlisted parts of this sweep (a crash between part rename and manifest
+        write)."""
         import pyarrow.parquet as pq
 
         for p in self.path.iterdir():
             if p.name.startswith(TMP_PREFIX):
                 p.unlink(missing_ok=True)
+        self._drop_damaged()
         listed = {p["file"]: p for p in self.parts}
-        for name, part in listed.items():
-            f = self.path / name
-            if not f.exists():
-                raise StoreError(f"{self.path}: damaged store: {name} is listed in {MANIFEST} "
-                                 f"but missing")  # fmt: skip
-            if f.stat().st_size != part["bytes"]:
-                raise StoreError(
-                    f"{self.path}: damaged store: {name} has "
-                    f"{f.stat().st_size} bytes, {MANIFEST} says {part['bytes']}"
-                )
         done = self.done_samples()
         adopted = False
         for f in sorted(self.path.iterdir()):
@@ -323,7 +407,8 @@ class SweepStore:
             try:
                 pf = pq.ParquetFile(f)
                 meta = table_metadata(pf.schema_arrow)
-                samples = pf.read(columns=["sample"]).column("sample").to_numpy()
+                cols = pf.read(columns=["sample", "status"])
+                samples = cols.column("sample").to_numpy()
             except Exception as e:  # noqa: BLE001 - any unreadable file is reported
                 raise StoreError(f"{self.path}: unlisted, unreadable part {f.name} ({e}); "
                                  f"move it away to resume") from None  # fmt: skip
@@ -333,23 +418,88 @@ class SweepStore:
             if np.isin(samples, done).any() or len(np.unique(samples)) != len(samples):
                 raise StoreError(f"{self.path}: unlisted part {f.name} repeats samples "
                                  f"already in the store; move it away to resume")  # fmt: skip
-            self.parts.append({"file": f.name, "rows": len(samples),
-                               "bytes": f.stat().st_size, "sha256": _sha256(f),
-                               "samples": _runs(samples)})  # fmt: skip
+            self.parts.append(
+                {
+                    "file": f.name,
+                    "rows": len(samples),
+                    "bytes": f.stat().st_size,
+                    "sha256": _sha256(f),
+                    "samples": _runs(samples),
+                    "invalid": _count_invalid(cols.column("status").to_numpy()),
+                }
+            )
             done = np.concatenate([done, samples])
             adopted = True
         if adopted:
             self.parts.sort(key=lambda p: p["file"])
             self._write_manifest()
 
+    def _drop_damaged(self) -> None:
+        """Check every listed part (size and SHA-256, once); move each damaged one aside to
+        `_damaged/` (a rename: nothing is deleted), then drop them from the manifest, so
+        their samples are to do again; one line on stderr per part.  A crash between the
+        renames and the manifest write leaves listed parts that are missing, which the
+        next writer drops the same way; the good parts are never touched."""
+        damaged = [(p, why) for p in self.parts if (why := _check_part(self.path, p)[1])]
+        if not damaged:
+            return
+        stamp, lines = _stamp(), []
+        for part, why in damaged:
+            samples = _from_runs(part["samples"])
+            todo = (
+                f"its {len(samples)} sample(s) {samples.min()}..{samples.max()}"
+                if len(samples)
+                else "it holds no samples"
+            )
+            if (self.path / part["file"]).exists():
+                where = f"moved to {self._move_aside(part['file'], stamp)}"
+            else:
+                where = f"dropped from {MANIFEST}"
+            lines.append(
+                f"tether-jax: warning: {self.path}: damaged part {part['file']} "
+                f"({why}) {where}; {todo} are to be computed again"
+            )
+        gone = {id(p) for p, _ in damaged}
+        self.manifest["parts"] = [p for p in self.parts if id(p) not in gone]
+        self.manifest["updated"] = _now()
+        self._write_manifest()
+        self.repaired += [p["file"] for p, _ in damaged]
+        for line in lines:
+            print(line, file=sys.stderr)
+
+    def _move_aside(self, name: str, stamp: str) -> str:
+        """Rename the part `name` to `_damaged/<name>.<stamp>` (fsynced); the new path,
+        relative to the store."""
+        target = _aside_path(self.path, name, stamp)
+        try:
+            target.parent.mkdir(exist_ok=True)
+            os.replace(self.path / name, target)
+        except OSError as e:
+            raise StoreError(
+                f"{self.path}: damaged part {name} cannot be moved aside to "
+                f"{DAMAGED}/ ({e.strerror or e}); move it away to resume"
+            ) from None
+        _fsync_dir(target.parent)
+        _fsync_dir(self.path)
+        return str(target.relative_to(self.path))
+
     # ---- reading ---------------------------------------------------------------------
     def read(self, columns=None):
         """All committed rows as one `pyarrow.Table`, sorted by sample, with the manifest's
-        spec and versions in its schema metadata."""
+        spec and versions in its schema metadata.  Each part's bytes are checked against
+        the manifest (size, SHA-256) as they are read: a damaged store raises `StoreError`
+        naming every damaged part."""
         import pyarrow as pa
-        import pyarrow.parquet as pq
 
-        tables = [pq.read_table(self.path / p["file"], columns=columns) for p in self.parts]
+        tables, problems = [], []
+        for p in self.parts:
+            data, why = _check_part(self.path, p)
+            if why is not None:
+                problems.append(f"{p['file']} {why}")
+            elif not problems:
+                tables.append(_parse_part(self.path, p["file"], data, columns))
+        if problems:
+            raise StoreError(_damaged_message(self.path, problems))
         if not tables:
             raise StoreError(f"{self.path}: the store holds no results yet")
         table = pa.concat_tables(tables, promote_options="default")
@@ -365,10 +515,32 @@ class SweepStore:
         return table.replace_schema_metadata(meta)
 
     def verify(self) -> None:
-        """Check every listed part against its recorded SHA-256; raise `StoreError`."""
-        for p in self.parts:
-            if _sha256(self.path / p["file"]) != p["sha256"]:
-                raise StoreError(f"{self.path}: damaged store: {p['file']} fails its checksum")
+        """Check every listed part against its recorded size and SHA-256; raise
+        `StoreError` naming every damaged part."""
+        problems = [
+            f"{p['file']} {why}"
+            for p in self.parts
+            if (why := _check_part(self.path, p)[1]) is not None
+        ]
+        if problems:
+            raise StoreError(_damaged_message(self.path, problems))
+
+
+def _count_invalid(status) -> int:
+    from .sweep import SampleStatus
+
+    return int(np.sum(np.asarray(status) == SampleStatus.INVALID_INPUT))
+
+
+def _parse_part(folder: Path, name: str, data: bytes, columns=None):
+    """The Parquet bytes of a part (already checked) as a table."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        return pq.read_table(pa.BufferReader(data), columns=columns)
+    except (OSError, ValueError, pa.ArrowException) as e:
+        raise StoreError(f"{folder}: damaged store: {name} cannot be decoded ({e})") from None
 
 
 def read_results(path):
@@ -377,7 +549,10 @@ def read_results(path):
 
     path = Path(path)
     if path.is_file():
-        return pq.read_table(path)
+        try:
+            return pq.read_table(path)
+        except (OSError, ValueError) as e:  # pyarrow's errors are OSError/ValueError
+            raise StoreError(f"{path}: cannot read this Parquet file ({e})") from None
     return SweepStore.open(path).read()
 
 
@@ -414,14 +589,19 @@ def _check_same_sweep(path: Path, manifest: dict, spec) -> None:
 def _take_lock(path: Path):
     import fcntl
 
-    fd = os.open(path / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fd = os.open(path / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as e:
+        raise StoreError(
+            f"{path}: cannot write in this folder ({e.strerror or e}); choose another output path"
+        ) from None
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError as e:
         os.close(fd)
         if e.errno in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
             raise StoreError(f"{path}: another process is writing this sweep store") from None
-        raise
+        raise StoreError(f"{path}: cannot lock {LOCK} ({e.strerror or e})") from None
     return fd
 
 
