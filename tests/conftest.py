@@ -2,6 +2,13 @@
 
 float64 is enabled by importing tether_jax; jax_numpy_rank_promotion='raise' catches
 accidental broadcasting in the model code.
+
+The suite runs on every core (pytest-xdist, `-n auto` in pyproject.toml) with one
+compilation cache for all its processes (workers, CLI subprocesses, notebook kernels,
+Dask workers), so a program compiled by one is loaded by the others.  Tests that share a
+module-scoped fixture run on one worker (`XDIST_GROUPS`), and the longest files are
+scheduled first (`LONGEST_FIRST`) so that none of them is left running alone at the
+end.
 """
 
 import jax
@@ -10,6 +17,70 @@ import pytest
 import tether_jax as tj
 
 jax.config.update("jax_numpy_rank_promotion", "raise")
+
+
+# ---- comparisons that do not depend on pytest's or JAX's internals --------------------
+# pytest.approx inspects its arguments with NumPy-protocol attributes that JAX arrays do
+# not all implement, and which attributes it uses changes between pytest releases (9.2
+# reads `expected.flat`).  Tests compare JAX values as Python floats or NumPy arrays; this
+# guard turns a JAX array reaching approx into a clear failure on every pytest version.
+_pytest_approx = pytest.approx
+
+
+def _reject_jax(value, role):
+    if isinstance(value, jax.Array):
+        raise TypeError(f"pytest.approx got a JAX array as its {role}: convert it with "
+                        f"float(...) or np.asarray(...) first (tests/conftest.py)")
+
+
+class _NoJaxApprox:
+    __array_ufunc__ = None  # NumPy defers `array == approx(...)` to __eq__ below
+    __array_priority__ = 100
+
+    def __init__(self, inner):
+        self.inner = inner
+
+    def __eq__(self, actual):
+        _reject_jax(actual, "actual value")
+        return self.inner == actual
+
+    def __ne__(self, actual):
+        return not self == actual
+
+    __hash__ = None
+
+    def __repr__(self):
+        return repr(self.inner)
+
+
+def _approx(expected, *args, **kwargs):
+    _reject_jax(expected, "expected value")
+    return _NoJaxApprox(_pytest_approx(expected, *args, **kwargs))
+
+
+pytest.approx = _approx
+
+# tests that must share one worker: (file, fixture or None for the whole file) -> group
+XDIST_GROUPS = {
+    ("test_sweep_cluster.py", None): "dask-cluster",  # one local cluster, tests in order
+    ("test_tuning.py", "short_case"): "tuning-short-case",  # one gradient program
+    ("test_stiff.py", "fig4_qs"): "quasi-static-fig4",
+}
+# the files whose tests take longest (minutes: compiling gradients, whole notebooks):
+# started first on the free workers
+LONGEST_FIRST = ("test_tuning.py", "test_notebooks.py", "test_stiff.py", "test_sweep.py",
+                 "test_sweep_cluster.py", "test_mixed.py", "test_fig2.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        name = item.path.name
+        for (file, fixture), group in XDIST_GROUPS.items():
+            if name == file and (fixture is None or fixture in item.fixturenames):
+                item.add_marker(pytest.mark.xdist_group(group))
+    rank = {f: i for i, f in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda it: rank.get(it.path.name, len(rank)))  # stable within a file
+
 
 # Full-retrieval tests use the package defaults (SolverConfig()), the same settings as
 # `tether-jax reproduce`, so the committed report can be checked against them; their

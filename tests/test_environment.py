@@ -43,11 +43,11 @@ def _nominal(paper, L=100e3):
 def test_subsatellite_drag_magnitude_and_direction(paper):
     orbit, q, qd, L = _nominal(paper)
     P = env.aerodynamic_forces(paper, orbit, 0.0, q, qd, 0.0, L, tj.ModelOptions())
-    scale = paper.m_s * L * orbit.thetadot**2
+    scale = float(paper.m_s * L * orbit.thetadot**2)
     # at alpha = pi the subsatellite moves along +z0 = -k at r*omega, so drag is along +k:
     # P_alpha = (1+C) c(gamma) F_k > 0.  Magnitude 1/2 rho C_D S v^2 with v = (R - L) w
     # minus the wind (normal to the plane for a polar orbit at theta = 0, ~7 % of v^2)
-    v = (paper.semi_major_axis - L) * paper.orbit_rate
+    v = float((paper.semi_major_axis - L) * paper.orbit_rate)  # compare Python floats
     rho = float(env.atmospheric_density(paper.semi_major_axis - L - paper.earth_radius))
     drag = 0.5 * rho * 2.2 * 1.0 * v**2
     assert float(P[0]) * scale == pytest.approx(drag, rel=0.02)

@@ -150,3 +150,118 @@ def test_eccentric_orbit_time_follows_kepler():
     t_kepler = (E - e * np.sin(E)) / p.orbit_rate
     assert float(r.summary["retrieval_time_s"]) == pytest.approx(t_kepler, rel=1e-7)
     assert int(r.status) == tj.Status.REACHED_FINAL_LENGTH
+
+
+# ---- segments, progress, invalid inputs, clear errors --------------------------------
+
+SEGMENT_RUN = dict(rtol=1e-6, atol=1e-8)  # package defaults otherwise (shared programs)
+
+
+@pytest.fixture(scope="module")
+def to_30km():
+    return tj.paper_params(L_final=30e3)
+
+
+def test_segmented_run_takes_the_same_steps_bit_for_bit(to_30km):
+    """`simulate` integrates in segments of `segment_steps` and continues each exactly
+    (step size, controller and solver states carried): the result is bit-identical to
+    one uninterrupted solve of the same program."""
+    sc = tj.get_scenario("fig2")
+    many = tj.simulate(to_30km, sc, segment_steps=150, **SEGMENT_RUN)  # ~6 segments
+    one = tj.simulate(to_30km, sc, segment_steps=10**7, **SEGMENT_RUN)
+    assert int(many.stats["num_steps"]) > 5 * 150
+    assert int(many.status) == int(one.status) == tj.Status.REACHED_FINAL_LENGTH
+    np.testing.assert_array_equal(np.asarray(many.final_state), np.asarray(one.final_state))
+    for k in one.summary:
+        np.testing.assert_array_equal(np.asarray(many.summary[k]), np.asarray(one.summary[k]))
+    for k in one.history:
+        np.testing.assert_array_equal(np.asarray(many.history[k]), np.asarray(one.history[k]))
+    for k in one.stats:
+        assert int(many.stats[k]) == int(one.stats[k])
+
+
+def test_max_steps_counts_whole_segments(to_30km):
+    sc = tj.get_scenario("fig2")
+    r = tj.simulate(to_30km, sc, max_steps=300, segment_steps=150, **SEGMENT_RUN)
+    assert int(r.status) == tj.Status.SOLVER_FAILURE
+    assert int(r.stats["num_steps"]) == 300
+
+
+def test_progress_off_a_terminal_is_a_few_plain_lines(to_30km, capsys):
+    tj.simulate(to_30km, tj.get_scenario("fig2"), segment_steps=150, progress=True,
+                **SEGMENT_RUN)
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert 2 <= len(lines) <= 4, lines  # 25/50/75 % as reached, then the end
+    assert all(line.startswith("fig2: ") for line in lines)
+    assert "reached_final_length" in lines[-1] and "L 30.0 km" in lines[-1]
+    assert "%/s" not in "".join(lines) and "\r" not in "".join(lines)
+
+
+def test_progress_percent_is_the_share_of_ln_length():
+    from tether_jax.progress import RetrievalProgress
+
+    bar = RetrievalProgress("x", 100e3, 250.0, enabled=False)
+    assert bar.percent(100e3) == 0.0 and bar.percent(250.0) == 100.0
+    assert bar.percent(np.sqrt(100e3 * 250.0)) == pytest.approx(50.0)
+    assert bar.percent(float("nan")) == 0.0
+
+
+def test_inputs_that_bypass_the_constructors_are_refused_at_the_boundary(to_30km):
+    import equinox as eqx
+
+    sc = tj.get_scenario("fig4")
+    for value, needle in ((jnp.nan, "Params.m_s must be finite"), (-1.0, "Params.m_s must be > 0")):
+        bad = eqx.tree_at(lambda p: p.m_s, to_30km, jnp.asarray(value))
+        with pytest.raises(ValueError, match=needle):
+            tj.simulate(bad, sc)
+    bad_sc = eqx.tree_at(lambda s: s.schedule.law.c_tilde, sc, jnp.asarray(0.5))
+    with pytest.raises(ValueError, match="c_tilde"):
+        tj.simulate(to_30km, bad_sc)
+
+
+def test_invalid_inputs_inside_compiled_code_are_a_status_without_steps(to_30km):
+    """Traced inputs cannot be checked by the constructors: the compiled solve reports
+    INVALID_INPUT for a NaN or non-physical member without integrating it (no hang, no
+    full solve), and the other members are unaffected."""
+    import equinox as eqx
+
+    from tether_jax.simulation import solve
+
+    sc = tj.get_scenario("fig2")
+    cfg = tj.SolverConfig(n_save=11)
+    m = jnp.asarray([170.0, jnp.nan, -1.0])
+    ecc = jnp.asarray([0.0, 0.0, 0.0])
+    base = tj.stack([to_30km] * 3)
+    batch = eqx.tree_at(lambda p: (p.m_s, p.eccentricity), base, (m, ecc))
+    status, summary, _, _, stats = eqx.filter_jit(
+        eqx.filter_vmap(solve, in_axes=(0, None, None)))(batch, sc, cfg)  # fmt: skip
+    assert [int(s) for s in status] == [tj.Status.REACHED_FINAL_LENGTH,
+                                        tj.Status.INVALID_INPUT, tj.Status.INVALID_INPUT]
+    assert [int(n) for n in stats["num_steps"]][1:] == [0, 0]
+    assert np.isfinite(float(summary["impulse_total_Ns"][0]))
+
+
+def test_unknown_solver_name_is_a_clear_error(to_30km):
+    with pytest.raises(ValueError, match="unknown solver 'euler'; known: dopri8"):
+        tj.simulate(to_30km, tj.get_scenario("fig2"), solver="euler")
+    with pytest.raises(ValueError, match="adaptive diffrax solver"):
+        tj.SolverConfig(solver=diffrax.Euler())
+    assert isinstance(tj.SolverConfig(solver="tsit5").solver, diffrax.Tsit5)
+
+
+def test_batches_and_stacks_are_checked_with_clear_errors(to_30km):
+    sc = tj.get_scenario("fig2")
+    pair = tj.stack([to_30km, to_30km])
+    with pytest.raises(ValueError, match="use simulate_batch"):
+        tj.simulate(pair, sc)
+    with pytest.raises(ValueError, match="at least one tree"):
+        tj.stack([])
+    with pytest.raises(ValueError, match="differ in structure"):
+        tj.stack([to_30km, sc])
+    three = tj.stack([sc, sc, sc])
+    with pytest.raises(ValueError, match="params has 2 members, scenario has 3 members"):
+        tj.simulate_batch(pair, three, batch_scenario=True)
+    with pytest.raises(ValueError, match="not batched"):
+        tj.simulate_batch(to_30km, sc)
+    with pytest.raises(TypeError, match="SolverConfig"):
+        tj.simulate(to_30km, sc, config="fast")

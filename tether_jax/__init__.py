@@ -2,11 +2,12 @@
 to a shuttle under thruster-augmented active control (Banerjee-type thruster laws with
 the paper's nonlinear model A1-A8).  SI units at every public boundary; float64."""
 
-import jax
+from . import _runtime
 
-jax.config.update("jax_enable_x64", True)
+_runtime.configure()  # float64, EQX_ON_ERROR=nan, the persistent compilation cache
 
 from . import linear, measurements, scenarios, schedules  # noqa: E402, F401
+from ._runtime import compilation_cache_dir, enable_compilation_cache  # noqa: E402
 from .control import Gain, Gains, ThrustLimit, eq18_gains, fig2_gains, fig4_gains  # noqa: E402
 from .options import ModelOptions  # noqa: E402
 from .params import Params, nd_groups_at_length, paper_params  # noqa: E402
@@ -50,5 +51,7 @@ __all__ = [
     "summary_to_json",
     "tune",
     "vector_field",
+    "compilation_cache_dir",
+    "enable_compilation_cache",
     "__version__",
 ]

@@ -7,12 +7,13 @@ with a one-line error on stderr and exit code 2; never a traceback.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
 from pathlib import Path
 
-SOLVERS = ("dopri8", "dopri5", "tsit5")
+LONGITUDINAL = ("full", "quasi_static")
 
 
 class CLIError(Exception):
@@ -52,12 +53,9 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _solver_config(args):
-    import diffrax
-
     from .simulation import SolverConfig
 
-    solver = {"dopri8": diffrax.Dopri8, "dopri5": diffrax.Dopri5, "tsit5": diffrax.Tsit5}
-    kw = dict(solver=solver[args.solver](), progress=args.progress)
+    kw = dict(solver=args.solver, progress=args.progress)
     for name in ("rtol", "atol", "max_steps"):
         v = getattr(args, name)
         if v is not None:
@@ -73,9 +71,13 @@ def _run_scenario(name: str, args):
     from .simulation import simulate, summary_to_json
 
     scenario = get_scenario(name)
-    if args.printed_equations:  # keep the scenario's own slack criterion
-        printed = ModelOptions.printed(slack_criterion=scenario.options.slack_criterion)
-        scenario = get_scenario(name, options=printed)
+    longitudinal = getattr(args, "longitudinal", "full")
+    if args.printed_equations or longitudinal != "full":  # keep the scenario's slack criterion
+        options = dataclasses.replace(scenario.options, longitudinal=longitudinal)
+        if args.printed_equations:
+            options = ModelOptions.printed(slack_criterion=scenario.options.slack_criterion,
+                                           longitudinal=longitudinal)  # fmt: skip
+        scenario = get_scenario(name, options=options)
     result = simulate(paper_params(), scenario, config=_solver_config(args))
     summary = summary_to_json(result)
     summary["scenario"] = name
@@ -172,8 +174,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="tether-jax", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
+    from .simulation import SOLVERS
+
     def solver_opts(sp):
-        sp.add_argument("--solver", choices=SOLVERS, default="dopri8")
+        sp.add_argument("--solver", choices=tuple(SOLVERS), default="dopri8")
         sp.add_argument("--rtol", type=_positive_float, default=None)
         sp.add_argument("--atol", type=_positive_float, default=None)
         sp.add_argument("--max-steps", type=_positive_int, default=None, dest="max_steps")
@@ -189,6 +193,9 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("simulate", help="simulate one scenario (fig2, ...)")
     s.add_argument("scenario")
     s.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    s.add_argument("--longitudinal", choices=LONGITUDINAL, default="full",
+                   help="longitudinal model: 'full' resolves the stiff C2 mode, "
+                        "'quasi_static' slaves it (faster; docs/model.md)")  # fmt: skip
     solver_opts(s)
     s.set_defaults(func=cmd_simulate)
 

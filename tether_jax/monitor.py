@@ -142,3 +142,42 @@ def resolve_root_finder_tols(solver, rtol, atol):
         if getattr(solver.root_finder, attr) is use_stepsize_tol:
             solver = eqx.tree_at(lambda s, a=attr: getattr(s.root_finder, a), solver, value)
     return solver
+
+
+class RecordingController(diffrax.AbstractAdaptiveStepSizeController):
+    """A step-size controller that behaves exactly as `inner` and also keeps the size of
+    the step it proposes next in its state: (inner state, dt_next).
+
+    A solve saved with `SaveAt(controller_state=True, solver_state=True,
+    made_jump=True)` can then be continued by a second `diffeqsolve` from its end with
+    `dt0=dt_next` and the same states, and takes exactly the steps the single solve would
+    have taken (how `simulate` splits one retrieval into segments to report its
+    progress without a host callback in the compiled program)."""
+
+    inner: diffrax.AbstractAdaptiveStepSizeController
+
+    @property
+    def rtol(self):
+        return self.inner.rtol
+
+    @property
+    def atol(self):
+        return self.inner.atol
+
+    @property
+    def norm(self):
+        return self.inner.norm
+
+    def wrap(self, direction):
+        return RecordingController(self.inner.wrap(direction))
+
+    def init(self, terms, t0, t1, y0, dt0, args, func, error_order):
+        tnext, state = self.inner.init(terms, t0, t1, y0, dt0, args, func, error_order)
+        return tnext, (state, tnext - t0)
+
+    def adapt_step_size(self, t0, t1, y0, y1_candidate, args, y_error, error_order,
+                        controller_state):  # fmt: skip
+        keep, next_t0, next_t1, jump, state, result = self.inner.adapt_step_size(
+            t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state[0]
+        )
+        return keep, next_t0, next_t1, jump, (state, next_t1 - next_t0), result

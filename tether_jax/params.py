@@ -14,6 +14,7 @@ with thetadot the instantaneous true-anomaly rate of the (Keplerian) shuttle orb
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import equinox as eqx
@@ -137,6 +138,43 @@ def validate_params(p: Params) -> None:
                 f"Params.L_final must be < L_initial, got L_final={p.L_final!r}, "
                 f"L_initial={p.L_initial!r}"
             )
+
+
+def params_valid(p: Params):
+    """The checks of `validate_params` as a jit-safe boolean: every field finite, the
+    positive ones > 0, the non-negative ones >= 0, 0 <= e < 1, 0 <= i <= pi and
+    L_final < L_initial.  Used inside the compiled solve, where values built with
+    `eqx.tree_at` (which skips `__check_init__`) must give a status, not a hang."""
+    v = {name: jnp.asarray(getattr(p, name)) for name in p.__dataclass_fields__}
+    ok = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in v.values()]))
+    for name in _POSITIVE:
+        ok = ok & jnp.all(v[name] > 0)
+    for name in _NON_NEGATIVE:
+        ok = ok & jnp.all(v[name] >= 0)
+    e, i = v["eccentricity"], v["inclination"]
+    ok = ok & jnp.all((e >= 0) & (e < 1)) & jnp.all((i >= 0) & (i <= jnp.pi))
+    return ok & jnp.all(v["L_final"] < v["L_initial"])
+
+
+def validate_tree(tree) -> None:
+    """Run every `__check_init__` in a pytree of modules (e.g. (params, scenario)); raises
+    `ValueError` naming the field.  `eqx.tree_at` and `dataclasses.replace` of a leaf
+    skip these checks, so the public entry points call this on what they are given.
+    Works on batches too (any invalid member raises); traced values are skipped."""
+
+    def visit(obj):
+        if isinstance(obj, eqx.Module):
+            for cls in type(obj).__mro__:
+                check = cls.__dict__.get("__check_init__")
+                if check is not None:
+                    check(obj)
+            for f in dataclasses.fields(obj):
+                visit(getattr(obj, f.name))
+        elif isinstance(obj, tuple | list):
+            for x in obj:
+                visit(x)
+
+    visit(tree)
 
 
 def retardation_time(loss_factor, frequency_hz):

@@ -106,6 +106,7 @@ import numpy as np
 from .monitor import N_MONITOR
 from .options import ModelOptions
 from .params import Params
+from .progress import CountProgress
 from .scenarios import SCENARIOS, Scenario, get_scenario
 from .simulation import HISTORY_NAMES, SolverConfig, Status, simulate_batch
 from .system import N_STATE
@@ -1160,10 +1161,12 @@ _SHORT = {"reached_final_length": "ok", "slack": "slack", "solver_failure": "fai
 
 
 def _progress(total, initial, enabled, name):
-    from tqdm import tqdm
+    """One progress report per sweep: a bar on a terminal, a line per 10 % otherwise."""
+    return CountProgress(f"sweep {name}", total, initial, unit="sample", enabled=enabled)
 
-    return tqdm(total=total, initial=initial, disable=not enabled, unit="sample",
-                desc=f"sweep {name}", dynamic_ncols=True, smoothing=0.3)  # fmt: skip
+
+def _counts_note(counts: dict[str, int]) -> str:
+    return ", ".join(f"{_SHORT[k]} {v}" for k, v in counts.items() if v)
 
 
 class _StopRequest:
@@ -1298,7 +1301,7 @@ def run_sweep(spec: SweepSpec, out, *, samples: int | None = None, chunk: int | 
         stop = _StopRequest()
         try:
             if len(todo):
-                bar.set_postfix_str(f"compiling, {len(devices)} device(s)")
+                bar.note(f"compiling, {len(devices)} device(s)")
             for s in range(0, len(todo), size):
                 idx = todo[s : s + size]
                 t0 = time.perf_counter()
@@ -1307,8 +1310,8 @@ def run_sweep(spec: SweepSpec, out, *, samples: int | None = None, chunk: int | 
                 name = store.commit(cols, spec)
                 n_chunks += 1
                 count_statuses(counts, cols["status"])
+                bar.note(_counts_note(counts))
                 bar.update(len(idx))
-                bar.set_postfix({_SHORT[k]: v for k, v in counts.items() if v}, refresh=False)
                 if on_chunk is not None:
                     on_chunk({"part": name, "samples": idx, "done": len(done) + s + len(idx),
                               "total": spec.samples})  # fmt: skip

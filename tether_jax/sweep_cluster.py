@@ -334,7 +334,7 @@ def run_sweep_cluster(spec: SweepSpec, out, client, *, samples: int | None = Non
         stream = _run_chunks(client, chunks, submit, stop)
         try:
             if chunks:
-                bar.set_postfix_str(f"compiling, {len(infos)} worker(s)")
+                bar.note(f"compiling, {len(infos)} worker(s)")
             for fut in stream:
                 idx = chunks[fut.key]
                 try:
@@ -350,9 +350,8 @@ def run_sweep_cluster(spec: SweepSpec, out, client, *, samples: int | None = Non
                 name = store.commit(cols, spec)
                 n_chunks += 1
                 sweep.count_statuses(counts, cols["status"])
+                bar.note(sweep._counts_note(counts))
                 bar.update(len(idx))
-                bar.set_postfix({sweep._SHORT[k]: v for k, v in counts.items() if v},
-                                refresh=False)  # fmt: skip
                 if on_chunk is not None:
                     on_chunk({"part": name, "samples": idx, "total": spec.samples,
                               "done": len(done) + int(sum(counts.values()))})  # fmt: skip

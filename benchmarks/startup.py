@@ -1,0 +1,110 @@
+"""Time to first result, cold and warm: what JAX's persistent compilation cache saves.
+
+    python benchmarks/startup.py [--repeat 2] [--no-notebook] [--quick]
+
+Each case runs as a new process (a user's command line), first with an empty cache
+folder (cold: every program compiled), then again with the folder the first run filled
+(warm: programs loaded).  Cases:
+
+* `tether-jax simulate fig4` (target: warm <= 5 s from command start to the summary);
+* `tether-jax simulate fig2 --longitudinal quasi_static`;
+* the same fig4 command with EQX_ON_ERROR=raise: equinox's runtime checks stay host
+  callbacks, which JAX does not write to its cache, so warm is no faster than cold (the
+  reason tether_jax defaults EQX_ON_ERROR to "nan", `tether_jax/_runtime.py`);
+* `python -c "import tether_jax"` (the floor: imports only);
+* the first notebook, executed by nbclient (skipped with --no-notebook).
+
+Prints a table and writes benchmarks/results/startup.json with the machine and versions.
+Run it on an otherwise idle machine: the numbers are wall times.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import machine_info, write_result  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+NOTEBOOK = ROOT / "notebooks" / "01_reproduce_paper.ipynb"
+RUN_NOTEBOOK = """
+import sys, nbformat
+from nbclient import NotebookClient
+nb = nbformat.read(sys.argv[1], as_version=4)
+NotebookClient(nb, timeout=1800, kernel_name="python3",
+               resources={"metadata": {"path": sys.argv[2]}}).execute()
+"""
+
+
+def cases(args) -> dict[str, tuple[list[str], dict]]:
+    exe = [sys.executable, "-m", "tether_jax.cli"]
+    out = {
+        "import tether_jax": ([sys.executable, "-c", "import tether_jax"], {}),
+        "simulate fig4": (exe + ["simulate", "fig4", "--no-progress"], {}),
+        "simulate fig2 quasi-static": (exe + ["simulate", "fig2", "--longitudinal",
+                                              "quasi_static", "--no-progress"], {}),
+        "simulate fig4, EQX_ON_ERROR=raise": (exe + ["simulate", "fig4", "--no-progress"],
+                                              {"EQX_ON_ERROR": "raise"}),
+    }  # fmt: skip
+    if not args.no_notebook:
+        out["notebook 01"] = ([sys.executable, "-c", RUN_NOTEBOOK, str(NOTEBOOK),
+                               str(NOTEBOOK.parent)], {"MPLBACKEND": "agg"})  # fmt: skip
+    if args.quick:
+        out = {k: v for k, v in out.items() if k in ("import tether_jax", "simulate fig4")}
+    return out
+
+
+def timed(cmd: list[str], env: dict, cwd: Path) -> float:
+    t0 = time.perf_counter()
+    r = subprocess.run(cmd, env=env, cwd=cwd, capture_output=True, text=True)
+    seconds = time.perf_counter() - t0
+    if r.returncode:
+        raise RuntimeError(f"{' '.join(cmd)} failed ({r.returncode}):\n{r.stderr[-3000:]}")
+    return seconds
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=2, help="warm runs per case (median)")
+    ap.add_argument("--no-notebook", action="store_true")
+    ap.add_argument("--quick", action="store_true", help="imports and simulate fig4 only")
+    args = ap.parse_args(argv)
+    info = machine_info(jax_info=False)
+    rows = []
+    for name, (cmd, extra) in cases(args).items():
+        with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as work:
+            env = {**os.environ, "TETHER_JAX_CACHE_DIR": cache, "TETHER_JAX_NOTEBOOK_OUT": work,
+                   **extra}  # fmt: skip
+            env.pop("JAX_COMPILATION_CACHE_DIR", None)
+            cold = timed(cmd, env, Path(work))
+            warm = [timed(cmd, env, Path(work)) for _ in range(args.repeat)]
+            entries = len(os.listdir(cache))
+        row = {"case": name, "cold_s": round(cold, 2), "warm_s": round(statistics.median(warm), 2),
+               "warm_runs_s": [round(w, 2) for w in warm], "cache_entries": entries,
+               "env": extra}  # fmt: skip
+        rows.append(row)
+        print(f"{name:36s} cold {cold:7.1f} s   warm {row['warm_s']:6.1f} s   "
+              f"({entries} cache entries)", flush=True)  # fmt: skip
+    target = next((r for r in rows if r["case"] == "simulate fig4"), None)
+    result = {
+        "benchmark": "startup",
+        "description": __doc__.strip().splitlines()[0],
+        "machine": info,
+        "rows": rows,
+        "targets": {"simulate fig4 warm <= 5 s": None if target is None
+                    else target["warm_s"] <= 5.0},
+    }  # fmt: skip
+    if not args.quick:
+        print(f"wrote {write_result('startup', result)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

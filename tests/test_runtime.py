@@ -1,0 +1,63 @@
+"""Process-wide settings (tether_jax/_runtime.py): the persistent compilation cache and
+programs free of host callbacks (which JAX never writes to that cache)."""
+
+import os
+import re
+from pathlib import Path
+
+import equinox as eqx
+import pytest
+
+import tether_jax as tj
+from tether_jax import _runtime
+from tether_jax.simulation import SolverConfig, _float_leaves_as_arrays, solve
+
+CALLBACK = re.compile(r"callback", re.IGNORECASE)
+
+
+def test_cache_folder_from_the_environment(tmp_path):
+    assert _runtime.cache_dir_from_env({"HOME": "/home/u"}) == Path(
+        "/home/u/.cache/tether_jax/jax")
+    assert _runtime.cache_dir_from_env({"XDG_CACHE_HOME": "/c"}) == Path("/c/tether_jax/jax")
+    env = {_runtime.CACHE_ENV: str(tmp_path / "x")}
+    assert _runtime.cache_dir_from_env(env) == tmp_path / "x"
+    for off in ("off", "OFF", "0", "false", "none", ""):
+        assert _runtime.cache_dir_from_env({_runtime.CACHE_ENV: off}) is None
+
+
+def test_equinox_error_mode_defaults_to_nan_and_respects_the_user():
+    env = {}
+    _runtime.set_equinox_error_mode(env)
+    assert env["EQX_ON_ERROR"] == "nan"
+    env = {"EQX_ON_ERROR": "raise"}
+    _runtime.set_equinox_error_mode(env)
+    assert env["EQX_ON_ERROR"] == "raise"
+    assert os.environ.get("EQX_ON_ERROR") in ("nan", "raise", "off", "breakpoint")
+
+
+@pytest.mark.parametrize("name, longitudinal", [("fig4", "full"), ("fig2", "quasi_static")])
+def test_compiled_solves_carry_no_host_callbacks(name, longitudinal):
+    """A program with a host callback is never written to JAX's persistent cache (any
+    JAX version, jax/_src/compiler.py `_cache_write`); the package's programs must
+    have none, batched or not.  (Lowering only: nothing is compiled or run.)"""
+    if os.environ.get("EQX_ON_ERROR", "nan") != "nan":
+        pytest.skip("EQX_ON_ERROR set by the user: equinox's checks are callbacks then")
+    options = tj.ModelOptions(longitudinal=longitudinal)
+    args = _float_leaves_as_arrays(tj.paper_params(), tj.get_scenario(name, options=options),
+                                   SolverConfig())
+    single = eqx.filter_jit(solve).lower(*args).as_text()
+    assert not CALLBACK.findall(single)
+    batch = tj.stack([args[0], args[0]])
+    vmapped = eqx.filter_jit(eqx.filter_vmap(solve, in_axes=(0, None, None)))
+    assert not CALLBACK.findall(vmapped.lower(batch, *args[1:]).as_text())
+
+
+def test_the_solves_of_this_session_are_in_the_persistent_cache(fig4_result):
+    """The cache folder in use holds the segment program `simulate` ran (written at its
+    first compile in this or an earlier session)."""
+    folder = tj.compilation_cache_dir()
+    if folder is None:
+        pytest.skip("compilation cache turned off (TETHER_JAX_CACHE_DIR=off)")
+    assert int(fig4_result.status) == tj.Status.REACHED_FINAL_LENGTH
+    names = [p.name for p in folder.iterdir()]
+    assert any(n.startswith("jit__run_segment") for n in names), sorted(names)[:20]
