@@ -47,9 +47,11 @@ def machine_info(jax_info: bool = True) -> dict:
     if jax_info:
         import jax
 
-        info.update(jax_backend=jax.default_backend(),
-                    jax_devices=[str(d) for d in jax.devices()],
-                    x64=bool(jax.config.jax_enable_x64))  # fmt: skip
+        info.update(
+            jax_backend=jax.default_backend(),
+            jax_devices=[str(d) for d in jax.devices()],
+            x64=bool(jax.config.jax_enable_x64),
+        )
     return info
 
 

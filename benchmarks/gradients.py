@@ -76,12 +76,15 @@ def _reset_peak() -> bool:
         return False
 
 
-def measure(adjoint: str, batch_size: int, lengths, repeat: int,
-            checkpoints: int | None = None) -> list[dict]:  # fmt: skip
+def measure(
+    adjoint: str, batch_size: int, lengths, repeat: int, checkpoints: int | None = None
+) -> list[dict]:
     """One compiled program (adjoint, batch size, checkpoints), timed at each retrieval
     length (L_final is traced: no recompilation)."""
-    return [_measure_one(adjoint, batch_size, L, repeat, checkpoints, i == 0)
-            for i, L in enumerate(lengths)]
+    return [
+        _measure_one(adjoint, batch_size, L, repeat, checkpoints, i == 0)
+        for i, L in enumerate(lengths)
+    ]
 
 
 def _measure_one(adjoint, batch_size, L_final, repeat, checkpoints, simulate):
@@ -89,8 +92,13 @@ def _measure_one(adjoint, batch_size, L_final, repeat, checkpoints, simulate):
     tset = tu.tunables(sweep.base_inputs(spec))
     batch = tu.case_batch(spec, np.arange(batch_size), tset)
     # tolerances as arrays: one compiled program per (adjoint, batch size), any length
-    cfg = tu.GradConfig(rtol=jnp.asarray(1e-6), atol=jnp.asarray(1e-8), adjoint=adjoint,
-                        checkpoints=checkpoints, slack_event=adjoint != "backsolve")  # fmt: skip
+    cfg = tu.GradConfig(
+        rtol=jnp.asarray(1e-6),
+        atol=jnp.asarray(1e-8),
+        adjoint=adjoint,
+        checkpoints=checkpoints,
+        slack_event=adjoint != "backsolve",
+    )
     obj = tu.Objective()
     x = jnp.zeros(tset.size)
     fwd = eqx.filter_jit(tu.batch_loss)
@@ -134,8 +142,9 @@ def _measure_one(adjoint, batch_size, L_final, repeat, checkpoints, simulate):
 def _child(args) -> int:
     adjoint, batch, ckpts = args.program.split(",")
     lengths = [float(v) for v in args.lengths.split(",")]
-    rows = measure(adjoint, int(batch), lengths, args.repeat,
-                   None if ckpts == "none" else int(ckpts))  # fmt: skip
+    rows = measure(
+        adjoint, int(batch), lengths, args.repeat, None if ckpts == "none" else int(ckpts)
+    )
     print("ROWS " + json.dumps(rows), flush=True)
     return 0
 
@@ -145,9 +154,14 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--out", default=str(OUT))
-    ap.add_argument("--update", nargs="+", default=None, metavar="ADJOINT,BATCH,CKPTS",
-                    help="re-measure only these programs (e.g. checkpoint,1,none) and "
-                         "replace their rows in the existing results file")
+    ap.add_argument(
+        "--update",
+        nargs="+",
+        default=None,
+        metavar="ADJOINT,BATCH,CKPTS",
+        help="re-measure only these programs (e.g. checkpoint,1,none) and "
+        "replace their rows in the existing results file",
+    )
     ap.add_argument("--program", default=None, help=argparse.SUPPRESS)  # child process
     ap.add_argument("--lengths", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -155,26 +169,44 @@ def main(argv=None) -> int:
         return _child(args)
     short, full = "15000", "15000,250"
     if args.quick:
-        plan = [("checkpoint", 1, "none", full), ("checkpoint", 8, "none", short),
-                ("forward", 1, "none", short)]
+        plan = [
+            ("checkpoint", 1, "none", full),
+            ("checkpoint", 8, "none", short),
+            ("forward", 1, "none", short),
+        ]
     else:
-        plan = [("checkpoint", 1, "none", full), ("checkpoint", 64, "none", short),
-                ("checkpoint", 256, "none", short), ("checkpoint", 1, "100", full),
-                ("forward", 1, "none", full), ("direct", 1, "none", short),
-                ("backsolve", 1, "none", short)]
+        plan = [
+            ("checkpoint", 1, "none", full),
+            ("checkpoint", 64, "none", short),
+            ("checkpoint", 256, "none", short),
+            ("checkpoint", 1, "100", full),
+            ("forward", 1, "none", full),
+            ("direct", 1, "none", short),
+            ("backsolve", 1, "none", short),
+        ]
     rows = []
     if args.update:
         old = json.loads(Path(args.out).read_text())["rows"]
         wanted = {tuple(u.split(",")) for u in args.update}
         plan = [p for p in plan if (p[0], str(p[1]), p[2]) in wanted]
-        key = lambda r: (r["adjoint"].split(" ")[0], str(r["batch"]),  # noqa: E731
-                         r["adjoint"].split("(")[1].split(" ")[0] if "(" in r["adjoint"]
-                         else "none")  # fmt: skip
+        key = lambda r: (
+            r["adjoint"].split(" ")[0],
+            str(r["batch"]),  # noqa: E731
+            r["adjoint"].split("(")[1].split(" ")[0] if "(" in r["adjoint"] else "none",
+        )
         rows = [r for r in old if key(r) not in wanted]
     for adjoint, b, ck, lengths in plan:  # one process per program: clean memory peaks
         repeat = 1 if adjoint == "backsolve" else args.repeat  # minutes per run
-        cmd = [sys.executable, __file__, "--program", f"{adjoint},{b},{ck}", "--lengths",
-               lengths, "--repeat", str(repeat)]  # fmt: skip
+        cmd = [
+            sys.executable,
+            __file__,
+            "--program",
+            f"{adjoint},{b},{ck}",
+            "--lengths",
+            lengths,
+            "--repeat",
+            str(repeat),
+        ]
         r = subprocess.run(cmd, capture_output=True, text=True)
         line = [ln for ln in r.stdout.splitlines() if ln.startswith("ROWS ")]
         if r.returncode != 0 or not line:
@@ -204,15 +236,18 @@ def _write(args, rows) -> None:
     ]
     out = {
         "description": "Fig. 4, 23 gain fields, default objective, Dopri8 rtol 1e-6 "
-                       "(times in s, best of "
-                       f"{args.repeat}; ratio = gradient / forward of the same loss; "
-                       "rows at L_final = 15 km unless the steps say ~11k, i.e. 250 m).",
+        "(times in s, best of "
+        f"{args.repeat}; ratio = gradient / forward of the same loss; "
+        "rows at L_final = 15 km unless the steps say ~11k, i.e. 250 m).",
         "rows": rows,
         "notes": notes,
-        "versions": {"jax": jax.__version__, "python": platform.python_version(),
-                     "machine": platform.machine()},
+        "versions": {
+            "jax": jax.__version__,
+            "python": platform.python_version(),
+            "machine": platform.machine(),
+        },
         "date": time.strftime("%Y-%m-%d"),
-    }  # fmt: skip
+    }
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=1) + "\n")
 

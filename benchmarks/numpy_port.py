@@ -144,9 +144,14 @@ class ControlLaw:
         }
         sharp = control.limit.sharpness
         width = getattr(control, "gate_width", None)
-        return cls(gains, _f(g.K_c), _f(g.L_T), _f(control.L_on),
-                   None if sharp is None else float(sharp),
-                   None if width is None else float(width))  # fmt: skip
+        return cls(
+            gains,
+            _f(g.K_c),
+            _f(g.L_T),
+            _f(control.L_on),
+            None if sharp is None else float(sharp),
+            None if width is None else float(width),
+        )
 
 
 @dataclass(frozen=True)
@@ -174,15 +179,25 @@ class Schedule:
         if isinstance(s, LengthRateLaw):
             return cls("eq17", _f(s.c_tilde), **cls._law(s))
         if isinstance(s, Mixed):
-            return cls("mixed", _f(s.law.c_tilde), L1=_f(s.L1), L2=_f(s.L2),
-                       ramp=_f(s.ramp_length), **cls._law(s.law))  # fmt: skip
+            return cls(
+                "mixed",
+                _f(s.law.c_tilde),
+                L1=_f(s.L1),
+                L2=_f(s.L2),
+                ramp=_f(s.ramp_length),
+                **cls._law(s.law),
+            )
         raise NotImplementedError(f"numpy_port: schedule {type(s).__name__} is not ported")
 
     @staticmethod
     def _law(law) -> dict:
-        return dict(K_alpha=_f(law.K_alpha), K_gamma=_f(law.K_gamma),
-                    K_c_coeff=_f(law.K_c_coeff), K_B1=_f(law.K_B1),
-                    B1_initial=_f(law.B1_initial))  # fmt: skip
+        return dict(
+            K_alpha=_f(law.K_alpha),
+            K_gamma=_f(law.K_gamma),
+            K_c_coeff=_f(law.K_c_coeff),
+            K_B1=_f(law.K_B1),
+            B1_initial=_f(law.B1_initial),
+        )
 
 
 def _check_options(options) -> None:
@@ -192,8 +207,9 @@ def _check_options(options) -> None:
     # longitudinal="quasi_static", which is compared here)
     static = [f for f in default.__dataclass_fields__ if f != "quasi_static_ratio"]
     if any(getattr(options, f) != getattr(default, f) for f in static):
-        raise NotImplementedError(f"numpy_port: only the default ModelOptions are ported, "
-                                  f"got {options}")  # fmt: skip
+        raise NotImplementedError(
+            f"numpy_port: only the default ModelOptions are ported, got {options}"
+        )
 
 
 # --------------------------------------------------------------------------------------
@@ -226,8 +242,12 @@ def _eq17(s: Schedule, p: PhysParams, L, thetadot, F, q, qd):
     omega_c2 = p.EA / (p.m_s * L * thetadot**2)
     C1s = 3.0 / omega_c2  # subsatellite-end static strain
     Kc = s.K_c_coeff * math.sqrt(omega_c2) / (-s.c)
-    m = -(s.K_alpha * qd[0] + s.K_gamma * qd[1] ** 2 + Kc * (q[6] - C1s)
-          + s.K_B1 * (q[4] ** 2 - s.B1_initial**2))  # fmt: skip
+    m = -(
+        s.K_alpha * qd[0]
+        + s.K_gamma * qd[1] ** 2
+        + Kc * (q[6] - C1s)
+        + s.K_B1 * (q[4] ** 2 - s.B1_initial**2)
+    )
 
     def rate(eta_p):
         dlog = 2.0 * F - eta_p
@@ -327,8 +347,9 @@ def aerodynamic_forces(p: PhysParams, theta, orbit, q, qd, eta_p, L):
     v_s = ell_dot * j + ell * dj_dt + thetadot * ell * x0_cross_j
     v0 = np.array([0.0, 0.5 * r0 * F * thetadot, r0 * thetadot])
     inc = p.inclination
-    z_axis = np.array([math.cos(inc), math.sin(inc) * math.sin(theta),
-                       math.sin(inc) * math.cos(theta)])  # fmt: skip
+    z_axis = np.array(
+        [math.cos(inc), math.sin(inc) * math.sin(theta), math.sin(inc) * math.cos(theta)]
+    )
     r = np.array([0.0, r0, 0.0]) + ell * j
     v_r = v0 + v_s - p.earth_rotation_rate * np.cross(z_axis, r)
     altitude = math.sqrt(float(r @ r)) - p.earth_radius
@@ -359,6 +380,8 @@ def residual(qdd, eta_pp, q, qd, eta_p, groups, forces):
     s2g, c2g = 2.0 * sg * cg, cg * cg - sg * sg
     cg2, ca2 = cg * cg, ca * ca
 
+    # the A1-A8 transcription keeps the layout of the paper's rows (as tether_jax/dynamics.py)
+    # fmt: off
     ap = 1.0 + dal
     Lam = epp - F * ep + 3.0 * ep**2
     EL = epp + ep**2 - F * ep
@@ -385,7 +408,7 @@ def residual(qdd, eta_pp, q, qd, eta_p, groups, forces):
                          + (3.0 * Lam + dga**2 + (ddga - F * dga) * tg) * Bb)
         + 2.0 * ap * cg2 * (dCs + ep * Cs)
         + 2.0 * nu * cg2 * (ap * dCn + (ddal + ap * (-F - 2.0 * dga * tg + 3.0 * ep)) * Cn)
-    )  # fmt: skip
+    )
 
     # (A2) roll gamma
     r_ga = (
@@ -397,7 +420,7 @@ def residual(qdd, eta_pp, q, qd, eta_p, groups, forces):
                          + (ddal + ap * (6.0 * ep - F) - dG * 3.0 * G * sa * ca) * Bb)
         + 2.0 * dga * (dCs + ep * Cs)
         + 2.0 * nu * (dga * dCn + (ddga + dga * (-F + 3.0 * ep) + stiff_g_elastic * sg * cg) * Cn)
-    )  # fmt: skip
+    )
 
     roll_drive = stiff_rigid_g * sg * cg
     pitch_drive = 3.0 * G * sa * ca
@@ -422,7 +445,7 @@ def residual(qdd, eta_pp, q, qd, eta_p, groups, forces):
                       + PI2 * (0.75 * a1**3 + 0.75 * a1 * b1**2 + 6.0 * a1 * a2**2
                                + 4.0 * a2 * b1 * b2 + 2.0 * a1 * b2**2))
         - (2.0 * ap * sg * db1 + euler_g * b1) + e83sg * b2
-    )  # fmt: skip
+    )
 
     # (A4) A2
     r_a2 = (
@@ -433,7 +456,7 @@ def residual(qdd, eta_pp, q, qd, eta_p, groups, forces):
                             + 0.5 * PI2 * (3.0 * a1**2 * a2 + 6.0 * a2**3 + 2.0 * a1 * b1 * b2
                                            + a2 * b1**2 + 6.0 * a2 * b2**2))
         - (2.0 * ap * sg * db2 + euler_g46 * b2) - e83sg * b1
-    )  # fmt: skip
+    )
 
     # (A5) B1
     r_b1 = (
@@ -444,7 +467,7 @@ def residual(qdd, eta_pp, q, qd, eta_p, groups, forces):
                       + PI2 * (0.75 * b1**3 + 0.75 * b1 * a1**2 + 4.0 * b2 * a1 * a2
                                + 2.0 * b1 * a2**2 + cub5 * b1 * b2**2))
         + (2.0 * ap * sg * da1 + euler_g * a1) - e83sg * a2
-    )  # fmt: skip
+    )
 
     # (A6) B2
     r_b2 = (
@@ -455,7 +478,7 @@ def residual(qdd, eta_pp, q, qd, eta_p, groups, forces):
                             + 0.5 * PI2 * (3.0 * b1**2 * b2 + 6.0 * b2**3 + 2.0 * b1 * a1 * a2
                                            + a1**2 * b2 + 6.0 * a2**2 * b2))
         + (2.0 * ap * sg * da2 + euler_g46 * a2) + e83sg * a1
-    )  # fmt: skip
+    )
 
     centrifugal = ap**2 * cg2 + dga**2 + (3.0 * ca2 * cg2 - 1.0) * G
     transverse_sq = a1**2 + 4.0 * a2**2 + b1**2 + 4.0 * b2**2
@@ -469,7 +492,7 @@ def residual(qdd, eta_pp, q, qd, eta_p, groups, forces):
         + wc2 * (Cs + 0.5 * PI2 * transverse_sq)
         + 2.0 * k * nu * (dga * dAa + (ddga + dga * (-F + 3.0 * ep)) * Aa)
         - 2.0 * k * nu * cg * (ap * dBb + (ddal + ap * (-F + 3.0 * ep - dga * tg)) * Bb)
-    )  # fmt: skip
+    )
 
     # (A8) modified C2 = (C1-eq - C2-eq) / nu
     A8, dA8 = a1 - 0.125 * a2, da1 - 0.125 * da2
@@ -485,8 +508,9 @@ def residual(qdd, eta_pp, q, qd, eta_p, groups, forces):
         - 12.0 / PI2 * k * cg * (ap * dB8 + (ddal + ap * (-F - dga * tg + 3.0 * ep)) * B8)
         + 4.0 * k * ep * (1.0 - 6.0 / PI2) * (ap * cg * b1 - dga * a1)
         - 2.0 * k * ep * (1.0 - 1.5 / PI2) * (ap * cg * b2 - dga * a2)
-    )  # fmt: skip
+    )
 
+    # fmt: on
     rows = np.broadcast_arrays(r_al, r_ga, r_a1, r_a2, r_b1, r_b2, r_c1, r_c2)
     lhs = np.stack(rows)
     return lhs - np.reshape(forces, (8,) + (1,) * (lhs.ndim - 1))
@@ -519,8 +543,11 @@ class NumpyVectorField:
     def from_tether(cls, params, scenario) -> NumpyVectorField:
         """From a tether_jax `Params` and `Scenario` (unbatched)."""
         _check_options(scenario.options)
-        return cls(PhysParams.from_tether(params), ControlLaw.from_tether(scenario.control),
-                   Schedule.from_tether(scenario.schedule))  # fmt: skip
+        return cls(
+            PhysParams.from_tether(params),
+            ControlLaw.from_tether(scenario.control),
+            Schedule.from_tether(scenario.schedule),
+        )
 
     def __call__(self, theta, y):
         p = self.params

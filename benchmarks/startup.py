@@ -48,14 +48,20 @@ def cases(args) -> dict[str, tuple[list[str], dict]]:
     out = {
         "import tether_jax": ([sys.executable, "-c", "import tether_jax"], {}),
         "simulate fig4": (exe + ["simulate", "fig4", "--no-progress"], {}),
-        "simulate fig2 quasi-static": (exe + ["simulate", "fig2", "--longitudinal",
-                                              "quasi_static", "--no-progress"], {}),
-        "simulate fig4, EQX_ON_ERROR=raise": (exe + ["simulate", "fig4", "--no-progress"],
-                                              {"EQX_ON_ERROR": "raise"}),
-    }  # fmt: skip
+        "simulate fig2 quasi-static": (
+            exe + ["simulate", "fig2", "--longitudinal", "quasi_static", "--no-progress"],
+            {},
+        ),
+        "simulate fig4, EQX_ON_ERROR=raise": (
+            exe + ["simulate", "fig4", "--no-progress"],
+            {"EQX_ON_ERROR": "raise"},
+        ),
+    }
     if not args.no_notebook:
-        out["notebook 01"] = ([sys.executable, "-c", RUN_NOTEBOOK, str(NOTEBOOK),
-                               str(NOTEBOOK.parent)], {"MPLBACKEND": "agg"})  # fmt: skip
+        out["notebook 01"] = (
+            [sys.executable, "-c", RUN_NOTEBOOK, str(NOTEBOOK), str(NOTEBOOK.parent)],
+            {"MPLBACKEND": "agg"},
+        )
     if args.quick:
         out = {k: v for k, v in out.items() if k in ("import tether_jax", "simulate fig4")}
     return out
@@ -80,27 +86,40 @@ def main(argv=None) -> int:
     rows = []
     for name, (cmd, extra) in cases(args).items():
         with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as work:
-            env = {**os.environ, "TETHER_JAX_CACHE_DIR": cache, "TETHER_JAX_NOTEBOOK_OUT": work,
-                   **extra}  # fmt: skip
+            env = {
+                **os.environ,
+                "TETHER_JAX_CACHE_DIR": cache,
+                "TETHER_JAX_NOTEBOOK_OUT": work,
+                **extra,
+            }
             env.pop("JAX_COMPILATION_CACHE_DIR", None)
             cold = timed(cmd, env, Path(work))
             warm = [timed(cmd, env, Path(work)) for _ in range(args.repeat)]
             entries = len(os.listdir(cache))
-        row = {"case": name, "cold_s": round(cold, 2), "warm_s": round(statistics.median(warm), 2),
-               "warm_runs_s": [round(w, 2) for w in warm], "cache_entries": entries,
-               "env": extra}  # fmt: skip
+        row = {
+            "case": name,
+            "cold_s": round(cold, 2),
+            "warm_s": round(statistics.median(warm), 2),
+            "warm_runs_s": [round(w, 2) for w in warm],
+            "cache_entries": entries,
+            "env": extra,
+        }
         rows.append(row)
-        print(f"{name:36s} cold {cold:7.1f} s   warm {row['warm_s']:6.1f} s   "
-              f"({entries} cache entries)", flush=True)  # fmt: skip
+        print(
+            f"{name:36s} cold {cold:7.1f} s   warm {row['warm_s']:6.1f} s   "
+            f"({entries} cache entries)",
+            flush=True,
+        )
     target = next((r for r in rows if r["case"] == "simulate fig4"), None)
     result = {
         "benchmark": "startup",
         "description": __doc__.strip().splitlines()[0],
         "machine": info,
         "rows": rows,
-        "targets": {"simulate fig4 warm <= 5 s": None if target is None
-                    else target["warm_s"] <= 5.0},
-    }  # fmt: skip
+        "targets": {
+            "simulate fig4 warm <= 5 s": None if target is None else target["warm_s"] <= 5.0
+        },
+    }
     if not args.quick:
         print(f"wrote {write_result('startup', result)}")
     return 0

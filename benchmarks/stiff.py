@@ -81,8 +81,9 @@ def options(model: str, ratio: float | None, scenario: str) -> tj.ModelOptions:
     if model == "qs":
         return tj.ModelOptions(longitudinal="quasi_static", quasi_static_ratio=_a(ratio), **kw)
     if model == "qs+kv":
-        return tj.ModelOptions(longitudinal="quasi_static", quasi_static_ratio=_a(ratio),
-                               kelvin_voigt=True, **kw)  # fmt: skip
+        return tj.ModelOptions(
+            longitudinal="quasi_static", quasi_static_ratio=_a(ratio), kelvin_voigt=True, **kw
+        )
     raise ValueError(model)
 
 
@@ -91,8 +92,9 @@ def run_one(scenario, model, solver, rtol, ratio=15.0, params=None, role=""):
     sc = tj.get_scenario(scenario, options=options(model, ratio, scenario))
     # arrays, not Python floats: equinox's filter_jit would treat floats as static and
     # recompile for every tolerance and ratio
-    cfg = tj.SolverConfig(solver=getattr(diffrax, solver)(), rtol=_a(rtol),
-                          atol=_a(rtol * 1e-2), max_steps=2_000_000)  # fmt: skip
+    cfg = tj.SolverConfig(
+        solver=getattr(diffrax, solver)(), rtol=_a(rtol), atol=_a(rtol * 1e-2), max_steps=2_000_000
+    )
     t0 = time.perf_counter()
     r = tj.simulate(p, sc, config=cfg)
     jax.block_until_ready(r.status)
@@ -105,16 +107,27 @@ def run_one(scenario, model, solver, rtol, ratio=15.0, params=None, role=""):
         run_s = time.perf_counter() - t0
     steps = int(r.stats["num_steps"])
     rec = {
-        "scenario": scenario, "model": model, "solver": solver, "rtol": rtol,
-        "atol": rtol * 1e-2, "ratio": ratio if model.startswith("qs") else None, "role": role,
-        "status": tj.Status(int(r.status)).name.lower(), "steps": steps,
-        "vf_evals": 1 + STAGES[solver] * steps, "compile_plus_run_s": first, "run_s": run_s,
+        "scenario": scenario,
+        "model": model,
+        "solver": solver,
+        "rtol": rtol,
+        "atol": rtol * 1e-2,
+        "ratio": ratio if model.startswith("qs") else None,
+        "role": role,
+        "status": tj.Status(int(r.status)).name.lower(),
+        "steps": steps,
+        "vf_evals": 1 + STAGES[solver] * steps,
+        "compile_plus_run_s": first,
+        "run_s": run_s,
         "loadavg": os.getloadavg()[0],
         "summary": {k: _f(r.summary[v]) for k, v in KEYS.items()},
         "handover_length_m": _f(r.summary.get("handover_length_m", jnp.nan)),
-    }  # fmt: skip
-    print(f"  {scenario} {model:6s} {solver} rtol {rtol:.0e} ratio {rec['ratio']}: "
-          f"{rec['status']} steps {steps} run {run_s} s (first {first:.1f} s)", flush=True)
+    }
+    print(
+        f"  {scenario} {model:6s} {solver} rtol {rtol:.0e} ratio {rec['ratio']}: "
+        f"{rec['status']} steps {steps} run {run_s} s (first {first:.1f} s)",
+        flush=True,
+    )
     return rec
 
 
@@ -147,8 +160,9 @@ def passes(err):
     mean tension below 3 km; the strict per-bound figure is reported alongside)."""
     imp = err.get("impulse_total")
     env = [err.get(k) for k in ("tension_min_below_3km_vs_mean", "tension_max_below_3km_vs_mean")]
-    ok_env = all(e is not None and e <= 0.05 for e in env) if any(e is not None for e in env) \
-        else True  # fmt: skip
+    ok_env = (
+        all(e is not None and e <= 0.05 for e in env) if any(e is not None for e in env) else True
+    )
     return imp is not None and imp <= 0.01 and ok_env
 
 
@@ -181,8 +195,10 @@ def batch_cost(scenario, model, n=256):
     """Wall per member-step [us] of a batch of n dispersed members on a window."""
     L_window = 30e3 if scenario == "fig2" else 15e3
     rng = np.random.default_rng(0)
-    ps = [tj.paper_params(L_final=L_window, m_s=170.0 * (1 + 0.05 * rng.standard_normal()))
-          for _ in range(n)]  # fmt: skip
+    ps = [
+        tj.paper_params(L_final=L_window, m_s=170.0 * (1 + 0.05 * rng.standard_normal()))
+        for _ in range(n)
+    ]
     sc = tj.get_scenario(scenario, options=options(model, 0.0, scenario))
     cfg = tj.SolverConfig(n_save=11)
     batch = tj.stack(ps)
@@ -193,9 +209,16 @@ def batch_cost(scenario, model, n=256):
     jax.block_until_ready(r.status)
     wall = time.perf_counter() - t0
     steps = int(np.max(np.asarray(r.stats["num_steps"])))  # lockstep: the slowest member
-    return {"scenario": scenario, "model": model, "batch": n, "window_L_final_m": L_window,
-            "wall_s": wall, "max_steps": steps, "us_per_member_step": wall / (n * steps) * 1e6,
-            "loadavg": os.getloadavg()[0]}  # fmt: skip
+    return {
+        "scenario": scenario,
+        "model": model,
+        "batch": n,
+        "window_L_final_m": L_window,
+        "wall_s": wall,
+        "max_steps": steps,
+        "us_per_member_step": wall / (n * steps) * 1e6,
+        "loadavg": os.getloadavg()[0],
+    }
 
 
 def plan(quick):
@@ -220,9 +243,11 @@ def plan(quick):
 
 
 def table(records):
-    lines = ["| fig | model | solver | rtol | ratio | steps | evals | run [s] | impulse err "
-             "| T_min err (vs mean) | T_max err (vs mean) | slack err | meets 1 %/5 % |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines = [
+        "| fig | model | solver | rtol | ratio | steps | evals | run [s] | impulse err "
+        "| T_min err (vs mean) | T_max err (vs mean) | slack err | meets 1 %/5 % |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     pct = lambda e: "n/a" if e is None else f"{100 * e:.2f} %"  # noqa: E731
     for r in records:
         e = r.get("errors", {})
@@ -235,7 +260,7 @@ def table(records):
             f"{pct(e.get('tension_max_below_3km'))} "
             f"({pct(e.get('tension_max_below_3km_vs_mean'))}) | "
             f"{pct(e.get('slack_length'))} | {r.get('passes', '')} |"
-        )  # fmt: skip
+        )
     return "\n".join(lines)
 
 
@@ -243,22 +268,23 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--no-batch", action="store_true", help="skip the batch-of-256 windows")
-    ap.add_argument("--only", default=None,
-                    help="re-run these scenarios (e.g. fig3) and replace their records in "
-                         "the existing JSON; nothing else is re-measured")  # fmt: skip
+    ap.add_argument(
+        "--only",
+        default=None,
+        help="re-run these scenarios (e.g. fig3) and replace their records in "
+        "the existing JSON; nothing else is re-measured",
+    )
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)
     t_start = time.perf_counter()
-    out = {"benchmark": "stiff", "machine": machine_info(), "records": [], "batch": [],
-           "vf_us": {}}  # fmt: skip
+    out = {"benchmark": "stiff", "machine": machine_info(), "records": [], "batch": [], "vf_us": {}}
     refs = {}
     path = args.out or ROOT / "results" / ("stiff_quick.json" if args.quick else "stiff.json")
     only = set(args.only.split(",")) if args.only else None
     if only:
         out = json.loads(path.read_text())
         out["records"] = [r for r in out["records"] if r["scenario"] not in only]
-        out.setdefault("reruns", []).append({"scenarios": sorted(only),
-                                             "machine": machine_info()})  # fmt: skip
+        out.setdefault("reruns", []).append({"scenarios": sorted(only), "machine": machine_info()})
     for scenario, model, solver, rtol, ratio, role in plan(args.quick):
         if only and scenario not in only:
             continue
@@ -275,22 +301,35 @@ def main(argv=None):
             if not args.no_batch:
                 b = batch_cost(scenario, model)
                 out["batch"].append(b)
-                print(f"  batch 256 {scenario} {model}: {b['us_per_member_step']:.1f} us "
-                      f"per member-step", flush=True)  # fmt: skip
+                print(
+                    f"  batch 256 {scenario} {model}: {b['us_per_member_step']:.1f} us "
+                    f"per member-step",
+                    flush=True,
+                )
     # the issue's targets, as ratios within this run
     targets = {}
     for s in ("fig2", "fig4"):
-        base = [r for r in out["records"] if r["scenario"] == s and r["model"] == "full"
-                and r["solver"] == "Dopri8" and r.get("passes")]  # fmt: skip
-        fast = [r for r in out["records"] if r["scenario"] == s and r["model"] == "qs"
-                and r.get("passes")]  # fmt: skip
+        base = [
+            r
+            for r in out["records"]
+            if r["scenario"] == s
+            and r["model"] == "full"
+            and r["solver"] == "Dopri8"
+            and r.get("passes")
+        ]
+        fast = [
+            r
+            for r in out["records"]
+            if r["scenario"] == s and r["model"] == "qs" and r.get("passes")
+        ]
         if base and fast:
             b = min(base, key=lambda r: r["vf_evals"])
             f = min(fast, key=lambda r: r["vf_evals"])
             targets[s] = {
                 "full_cheapest_passing": {k: b[k] for k in ("solver", "rtol", "vf_evals", "run_s")},
-                "qs_cheapest_passing": {k: f[k] for k in ("solver", "rtol", "ratio", "vf_evals",
-                                                          "run_s")},  # fmt: skip
+                "qs_cheapest_passing": {
+                    k: f[k] for k in ("solver", "rtol", "ratio", "vf_evals", "run_s")
+                },
                 "eval_ratio": f["vf_evals"] / b["vf_evals"],
                 "run_time_ratio": f["run_s"] / b["run_s"],
             }
@@ -298,8 +337,7 @@ def main(argv=None):
     out["total_wall_s"] = time.perf_counter() - t_start
     path.write_text(json.dumps(out, indent=1))
     print(table(out["records"]))
-    print(json.dumps({"targets": targets, "vf_us": out["vf_us"], "batch": out["batch"]},
-                     indent=1))  # fmt: skip
+    print(json.dumps({"targets": targets, "vf_us": out["vf_us"], "batch": out["batch"]}, indent=1))
     print(f"wrote {path} ({out['total_wall_s']:.0f} s)")
 
 

@@ -45,19 +45,28 @@ def main(argv=None) -> int:
     ap.add_argument("--reps", type=int, default=2)
     args = ap.parse_args(argv)
     for n in args.devices:
-        env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={n}",
-               "JAX_PLATFORMS": "cpu"}  # fmt: skip
+        env = {
+            **os.environ,
+            "XLA_FLAGS": f"--xla_force_host_platform_device_count={n}",
+            "JAX_PLATFORMS": "cpu",
+        }
         t = time.perf_counter()
-        r = subprocess.run([sys.executable, "-c", CHILD, args.spec, str(args.chunk),
-                            str(args.reps)], env=env, capture_output=True, text=True)  # fmt: skip
+        r = subprocess.run(
+            [sys.executable, "-c", CHILD, args.spec, str(args.chunk), str(args.reps)],
+            env=env,
+            capture_output=True,
+            text=True,
+        )
         if r.returncode:
             print(r.stderr[-3000:], file=sys.stderr)
             return 1
         res = json.loads(r.stdout.strip().splitlines()[-1])
         for run in res["runs"]:
-            print(f"{res['devices']} device(s), chunk {args.chunk}: {run['seconds']:.2f} s "
-                  f"= {run['samples_per_s']:.2f} samples/s, cpu/wall {run['cpu_per_wall']:.2f}, "
-                  f"max steps {run['max_steps']}")  # fmt: skip
+            print(
+                f"{res['devices']} device(s), chunk {args.chunk}: {run['seconds']:.2f} s "
+                f"= {run['samples_per_s']:.2f} samples/s, cpu/wall {run['cpu_per_wall']:.2f}, "
+                f"max steps {run['max_steps']}"
+            )
         print(
             f"  (first chunk incl. compile {res['first_chunk_s']:.1f} s; "
             f"process {time.perf_counter() - t:.0f} s)"

@@ -83,12 +83,23 @@ TARGET_S = 600.0
 TARGET_RATIO = 200.0
 
 DEFAULTS = {
-    "full": dict(batches="1,2,4,8,16,32,64,128,256,512,1024,2048,4096", member_steps=2.5e5,
-                 dop_rtols="1e-5,1e-6,1e-7,1e-8,1e-9,1e-10", radau_rtols="1e-5,1e-6,1e-7,1e-8",
-                 scipy_budget=240.0, vf_batches="1,16,256,1024,4096"),
-    "quick": dict(batches="1,8", member_steps=4e3, dop_rtols="1e-6,1e-8",
-                  radau_rtols="1e-6", scipy_budget=15.0, vf_batches="256"),
-}  # fmt: skip
+    "full": dict(
+        batches="1,2,4,8,16,32,64,128,256,512,1024,2048,4096",
+        member_steps=2.5e5,
+        dop_rtols="1e-5,1e-6,1e-7,1e-8,1e-9,1e-10",
+        radau_rtols="1e-5,1e-6,1e-7,1e-8",
+        scipy_budget=240.0,
+        vf_batches="1,16,256,1024,4096",
+    ),
+    "quick": dict(
+        batches="1,8",
+        member_steps=4e3,
+        dop_rtols="1e-6,1e-8",
+        radau_rtols="1e-6",
+        scipy_budget=15.0,
+        vf_batches="256",
+    ),
+}
 SCENARIO_DEFAULTS = {
     # truth batches (full retrievals), scipy window (fraction of the nominal angle)
     "fig2": {"full": dict(truth="1,8", window=0.5), "quick": dict(truth="", window=0.02)},
@@ -170,8 +181,12 @@ def _batch_runner(spec, batch_size):
         )
         return np.asarray(stats["num_steps"])[:batch_size], np.asarray(status)[:batch_size]
 
-    info = {"devices": len(devices), "rows_computed": size, "make_batch_s": make_s,
-            "jax_devices": [str(d) for d in jax.local_devices()]}  # fmt: skip
+    info = {
+        "devices": len(devices),
+        "rows_computed": size,
+        "make_batch_s": make_s,
+        "jax_devices": [str(d) for d in jax.local_devices()],
+    }
     return run, info
 
 
@@ -189,8 +204,9 @@ def child_batch(payload) -> dict:
 
     def point(f):
         (steps, status), wall, cpu = _timed(lambda: run(f))
-        points.append({"f": f, "lockstep_steps": int(steps.max()), "wall_s": wall,
-                       "cpu_per_wall": cpu})  # fmt: skip
+        points.append(
+            {"f": f, "lockstep_steps": int(steps.max()), "wall_s": wall, "cpu_per_wall": cpu}
+        )
         return steps, status, points[-1]
 
     point(F_START)  # compile time = first call - later calls of the same window; two of
@@ -212,18 +228,28 @@ def child_batch(payload) -> dict:
     if payload.get("truth") and not full_curve:
         truth = point(f_max)
         points.pop()  # not part of the fit
-    out = {"batch": B, **info, "first_call_s": first_s, "compile_s": compile_s,
-           "curve": "full" if full_curve else "window", "window_points": points, **fit,
-           "rss_after_import_mb": rss_import, "rss_after_inputs_mb": rss_inputs,
-           "loadavg_1min_before": load}  # fmt: skip
+    out = {
+        "batch": B,
+        **info,
+        "first_call_s": first_s,
+        "compile_s": compile_s,
+        "curve": "full" if full_curve else "window",
+        "window_points": points,
+        **fit,
+        "rss_after_import_mb": rss_import,
+        "rss_after_inputs_mb": rss_inputs,
+        "loadavg_1min_before": load,
+    }
     if truth is not None:
         steps, status, last = truth
         out["truth"] = {
-            "wall_s": last["wall_s"], "cpu_per_wall": last["cpu_per_wall"],
-            "retrievals_per_s": B / last["wall_s"], "num_steps": steps.tolist(),
+            "wall_s": last["wall_s"],
+            "cpu_per_wall": last["cpu_per_wall"],
+            "retrievals_per_s": B / last["wall_s"],
+            "num_steps": steps.tolist(),
             "status": status.tolist(),
             "predicted_wall_s": fit["fixed_s"] + fit["s_per_lockstep_step"] * int(steps.max()),
-        }  # fmt: skip
+        }
     out["peak_rss_mb"] = _rss_mb()
     out["loadavg_1min_after"] = os.getloadavg()[0]
     return out
@@ -239,15 +265,24 @@ def fit_points(points) -> dict:
     S = np.array(sorted(best), float)
     W = np.array([best[int(s)]["wall_s"] for s in S])
     if len(S) < 2:
-        return {"fixed_s": 0.0, "s_per_lockstep_step": float(W[0] / S[0]), "fit_points": 1,
-                "cpu_per_wall": points[-1]["cpu_per_wall"]}  # fmt: skip
+        return {
+            "fixed_s": 0.0,
+            "s_per_lockstep_step": float(W[0] / S[0]),
+            "fit_points": 1,
+            "cpu_per_wall": points[-1]["cpu_per_wall"],
+        }
     slope, fixed = np.polyfit(S, W, 1)
     how = "least squares"
     if not (slope > 0 and fixed > -0.5 * W[-1]):  # a disturbed point: no overhead term
         slope, fixed, how = W[-1] / S[-1], 0.0, "fallback: longest window / its steps"
     longest = max(points, key=lambda p: p["lockstep_steps"])
-    return {"fixed_s": float(fixed), "s_per_lockstep_step": float(slope), "fit": how,
-            "fit_points": len(S), "cpu_per_wall": longest["cpu_per_wall"]}  # fmt: skip
+    return {
+        "fixed_s": float(fixed),
+        "s_per_lockstep_step": float(slope),
+        "fit": how,
+        "fit_points": len(S),
+        "cpu_per_wall": longest["cpu_per_wall"],
+    }
 
 
 def child_accuracy(payload) -> dict:
@@ -268,34 +303,54 @@ def child_accuracy(payload) -> dict:
     def observables(r):  # model-independent: through the library's own outputs
         theta = r.summary["retrieval_angle_rad"]
         o = outputs(sys_, theta, r.final_state)
-        return {"impulse": [float(r.summary[f"impulse_{k}_Ns"]) for k in ("alpha", "gamma", "c")],
-                "tension": [float(o["tension_shuttle"]), float(o["tension_subsatellite"])],
-                "time": float(r.summary["retrieval_time_s"])}  # fmt: skip
+        return {
+            "impulse": [float(r.summary[f"impulse_{k}_Ns"]) for k in ("alpha", "gamma", "c")],
+            "tension": [float(o["tension_shuttle"]), float(o["tension_subsatellite"])],
+            "time": float(r.summary["retrieval_time_s"]),
+        }
 
     def cfg(rtol, atol, f):
-        return tj.SolverConfig(solver=diffrax.Dopri8(), rtol=jnp.asarray(rtol),
-                               atol=jnp.asarray(atol), max_steps=2_000_000, n_save=s.n_save,
-                               t1_factor=jnp.asarray(f))  # fmt: skip
+        return tj.SolverConfig(
+            solver=diffrax.Dopri8(),
+            rtol=jnp.asarray(rtol),
+            atol=jnp.asarray(atol),
+            max_steps=2_000_000,
+            n_save=s.n_save,
+            t1_factor=jnp.asarray(f),
+        )
 
     def one(rtol, atol, f, repeat=False):
         r, wall, _ = _timed(lambda: tj.simulate(p, sc, config=cfg(rtol, atol, f)))
         if repeat:  # time the compiled program
             r, wall, _ = _timed(lambda: tj.simulate(p, sc, config=cfg(rtol, atol, f)))
         js = tj.summary_to_json(r)
-        return {"rtol": rtol, "atol": atol, "t1_factor": f, "wall_s": wall,
-                "status": js["status"], "theta_end": float(r.summary["retrieval_angle_rad"]),
-                "final_state": np.asarray(r.final_state).tolist(), "observables": observables(r),
-                "num_steps": int(np.asarray(r.stats["num_steps"])),
-                "num_accepted_steps": int(np.asarray(r.stats["num_accepted_steps"])),
-                "summary": js}  # fmt: skip
+        return {
+            "rtol": rtol,
+            "atol": atol,
+            "t1_factor": f,
+            "wall_s": wall,
+            "status": js["status"],
+            "theta_end": float(r.summary["retrieval_angle_rad"]),
+            "final_state": np.asarray(r.final_state).tolist(),
+            "observables": observables(r),
+            "num_steps": int(np.asarray(r.stats["num_steps"])),
+            "num_accepted_steps": int(np.asarray(r.stats["num_accepted_steps"])),
+            "summary": js,
+        }
 
     fw = payload["window"]
-    out = {"window": {"reference": one(REF_RTOL, REF_ATOL, fw),
-                      "default": one(s.rtol, s.atol, fw, repeat=True)}}  # fmt: skip
+    out = {
+        "window": {
+            "reference": one(REF_RTOL, REF_ATOL, fw),
+            "default": one(s.rtol, s.atol, fw, repeat=True),
+        }
+    }
     if payload.get("full"):
         f = float(s.t1_factor)
-        out["full"] = {"reference": one(REF_RTOL, REF_ATOL, f),
-                       "default": one(s.rtol, s.atol, f, repeat=True)}  # fmt: skip
+        out["full"] = {
+            "reference": one(REF_RTOL, REF_ATOL, f),
+            "default": one(s.rtol, s.atol, f, repeat=True),
+        }
     out["nominal_theta"] = float(sc.schedule.nominal_theta(p))
     out["peak_rss_mb"] = _rss_mb()
     return out
@@ -331,15 +386,19 @@ def child_vf(payload) -> dict:
         f = jax.jit(loop)
         jax.block_until_ready(f(ths, ys, sys_))
         n = max(3, int(2e5 / (B * inner)))
-        _, wall, cpu = _timed(lambda: [jax.block_until_ready(f(ths, ys, sys_))
-                                       for _ in range(n)])  # fmt: skip
+        _, wall, cpu = _timed(lambda: [jax.block_until_ready(f(ths, ys, sys_)) for _ in range(n)])
         evals = n * inner * B
-        out["batches"].append({
-            "batch": B, "flops_per_eval": ca.get("flops", float("nan")) / B,
-            "transcendentals_per_eval": ca.get("transcendentals", float("nan")) / B,
-            "bytes_accessed_per_eval": ca.get("bytes accessed", float("nan")) / B,
-            "evals_per_s": evals / wall, "ns_per_eval": wall / evals * 1e9, "cpu_per_wall": cpu,
-        })  # fmt: skip
+        out["batches"].append(
+            {
+                "batch": B,
+                "flops_per_eval": ca.get("flops", float("nan")) / B,
+                "transcendentals_per_eval": ca.get("transcendentals", float("nan")) / B,
+                "bytes_accessed_per_eval": ca.get("bytes accessed", float("nan")) / B,
+                "evals_per_s": evals / wall,
+                "ns_per_eval": wall / evals * 1e9,
+                "cpu_per_wall": cpu,
+            }
+        )
     out["peak_rss_mb"] = _rss_mb()
     return out
 
@@ -349,8 +408,11 @@ CHILDREN = {"batch": child_batch, "accuracy": child_accuracy, "vf": child_vf}
 
 def run_child(mode, payload, devices=1, log=print) -> dict:
     """Run one child in a fresh interpreter with `devices` CPU devices; its JSON result."""
-    env = {**os.environ, "JAX_PLATFORMS": "cpu",
-           "XLA_FLAGS": f"--xla_force_host_platform_device_count={devices}"}  # fmt: skip
+    env = {
+        **os.environ,
+        "JAX_PLATFORMS": "cpu",
+        "XLA_FLAGS": f"--xla_force_host_platform_device_count={devices}",
+    }
     cmd = [sys.executable, str(Path(__file__).resolve()), "--child", mode, json.dumps(payload)]
     t0 = time.perf_counter()
     r = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=ROOT)
@@ -390,23 +452,41 @@ def scipy_solve(port, y0, theta_end, method, rtol, budget_s) -> dict:
     try:
         sol = solve_ivp(fun, (0.0, theta_end), y0, method=method, rtol=rtol, atol=rtol * 1e-2)
     except BudgetExceeded:
-        return {"method": method, "rtol": rtol, "atol": rtol * 1e-2, "completed": False,
-                "wall_s": time.perf_counter() - t0, "theta_reached": reached[0],
-                "loadavg_1min_before": load}  # fmt: skip
-    return {"method": method, "rtol": rtol, "atol": rtol * 1e-2, "completed": sol.status == 0,
-            "message": sol.message, "wall_s": time.perf_counter() - t0,
-            "theta_reached": float(sol.t[-1]), "steps": len(sol.t) - 1, "nfev": int(sol.nfev),
-            "njev": int(sol.njev), "nlu": int(sol.nlu),
-            "final_state": sol.y[:, -1].tolist(), "loadavg_1min_before": load}  # fmt: skip
+        return {
+            "method": method,
+            "rtol": rtol,
+            "atol": rtol * 1e-2,
+            "completed": False,
+            "wall_s": time.perf_counter() - t0,
+            "theta_reached": reached[0],
+            "loadavg_1min_before": load,
+        }
+    return {
+        "method": method,
+        "rtol": rtol,
+        "atol": rtol * 1e-2,
+        "completed": sol.status == 0,
+        "message": sol.message,
+        "wall_s": time.perf_counter() - t0,
+        "theta_reached": float(sol.t[-1]),
+        "steps": len(sol.t) - 1,
+        "nfev": int(sol.nfev),
+        "njev": int(sol.njev),
+        "nlu": int(sol.nlu),
+        "final_state": sol.y[:, -1].tolist(),
+        "loadavg_1min_before": load,
+    }
 
 
 def port_observables(port, y) -> dict:
     """Impulses per thruster, end tensions and elapsed time of a (full-model) state."""
     from numpy_port import end_tensions
 
-    return {"impulse": [float(v) for v in y[18:21]],
-            "tension": [float(v) for v in end_tensions(port.params, y)],
-            "time": float(y[17])}  # fmt: skip
+    return {
+        "impulse": [float(v) for v in y[18:21]],
+        "tension": [float(v) for v in end_tensions(port.params, y)],
+        "time": float(y[17]),
+    }
 
 
 def accuracy_errors(obs, ref) -> dict:
@@ -449,13 +529,14 @@ def scipy_ladder(port, y0, theta_end, method, rtols, ref_obs, target, budget, lo
 
 def _scipy_line(rec) -> str:
     if not rec["completed"]:
-        return (f"stopped after {rec['wall_s']:.0f} s at theta {rec['theta_reached']:.3f} "
-                f"(budget)")  # fmt: skip
+        return f"stopped after {rec['wall_s']:.0f} s at theta {rec['theta_reached']:.3f} (budget)"
     e = rec["errors"]
     imp = "n/a" if e["impulse"] is None else f"{e['impulse']:.1e}"
-    return (f"{rec['wall_s']:7.2f} s, {rec['steps']} steps, {rec['nfev']} f-evals, "
-            f"err impulse {imp} tension {e['tension']:.1e}"
-            + (" <- matched" if rec["as_accurate_as_jax_default"] else ""))  # fmt: skip
+    return (
+        f"{rec['wall_s']:7.2f} s, {rec['steps']} steps, {rec['nfev']} f-evals, "
+        f"err impulse {imp} tension {e['tension']:.1e}"
+        + (" <- matched" if rec["as_accurate_as_jax_default"] else "")
+    )
 
 
 def matched(records):
@@ -481,12 +562,16 @@ def run_scipy(spec_dict, acc, args, log) -> dict:
         ref, dflt = jax_runs["reference"], jax_runs["default"]
         theta_end = dflt["theta_end"]
         if name == "full" and abs(ref["theta_end"] - theta_end) > 1e-9 * theta_end:
-            log(f"  note: reference ends at theta {ref['theta_end']:.6f}, default at "
-                f"{theta_end:.6f}; errors compare states at the two ends")  # fmt: skip
+            log(
+                f"  note: reference ends at theta {ref['theta_end']:.6f}, default at "
+                f"{theta_end:.6f}; errors compare states at the two ends"
+            )
         target = accuracy_errors(dflt["observables"], ref["observables"])
-        log(f"scipy on the {name} (theta 0 -> {theta_end:.4f}): JAX default error impulse "
+        log(
+            f"scipy on the {name} (theta 0 -> {theta_end:.4f}): JAX default error impulse "
             f"{target['impulse']}, tension {target['tension']:.1e}; JAX B=1 "
-            f"{dflt['wall_s']:.3f} s, {dflt['num_steps']} steps")  # fmt: skip
+            f"{dflt['wall_s']:.3f} s, {dflt['num_steps']} steps"
+        )
         methods = [("DOP853", args.dop_rtols)]
         if name == "window":
             methods.append(("Radau", args.radau_rtols))
@@ -495,8 +580,17 @@ def run_scipy(spec_dict, acc, args, log) -> dict:
             if name == "full":  # only the matched tolerance of the window
                 m = matched(out["window"]["methods"]["DOP853"]["ladder"])
                 rtols = [m["rtol"]] if m else rtols[-1:]
-            ladder = scipy_ladder(port, y0, theta_end, method, rtols, ref["observables"],
-                                  target, args.scipy_budget, log)  # fmt: skip
+            ladder = scipy_ladder(
+                port,
+                y0,
+                theta_end,
+                method,
+                rtols,
+                ref["observables"],
+                target,
+                args.scipy_budget,
+                log,
+            )
             res["methods"][method] = {"ladder": ladder, "matched": matched(ladder)}
         out[name] = res
     return out
@@ -524,11 +618,16 @@ def fp64_peak() -> dict:
         per_cycle, isa = 4, "sse2 (2 doubles x (mul+add))"
     cores = len(os.sched_getaffinity(0))
     ghz = (mhz or float("nan")) / 1e3
-    return {"cores": cores, "ghz": ghz, "flops_per_cycle_per_core": per_cycle, "isa": isa,
-            "peak_gflops": cores * ghz * per_cycle,
-            "peak_gflops_two_fma_ports": 2 * cores * ghz * per_cycle,
-            "note": "cpu MHz of /proc/cpuinfo (nominal under a hypervisor); one FMA port "
-                    "per core assumed, the two-port figure is an upper bound"}  # fmt: skip
+    return {
+        "cores": cores,
+        "ghz": ghz,
+        "flops_per_cycle_per_core": per_cycle,
+        "isa": isa,
+        "peak_gflops": cores * ghz * per_cycle,
+        "peak_gflops_two_fma_ports": 2 * cores * ghz * per_cycle,
+        "note": "cpu MHz of /proc/cpuinfo (nominal under a hypervisor); one FMA port "
+        "per core assumed, the two-port figure is an upper bound",
+    }
 
 
 def expected_max(steps, n) -> float:
@@ -556,8 +655,11 @@ def derive(records, steps, scenario) -> None:
         chunk_s = max(r["fixed_s"], 0.0) + slope * emax
         r["member_steps_per_s"] = B / slope
         r["vf_evals_per_s"] = EVALS_PER_STEP * B / slope
-        r["predicted"] = {"expected_lockstep_steps": emax, "chunk_s": chunk_s,
-                          "retrievals_per_s": B / chunk_s}  # fmt: skip
+        r["predicted"] = {
+            "expected_lockstep_steps": emax,
+            "chunk_s": chunk_s,
+            "retrievals_per_s": B / chunk_s,
+        }
         n = TARGETS[scenario]
         r["predicted"][f"time_for_{n}_s"] = r["compile_s"] + math.ceil(n / B) * chunk_s
 
@@ -573,24 +675,30 @@ def fp64_use(records, vf, peak) -> dict:
     return {
         "flops_per_eval": flops,
         "transcendentals_per_eval": vf_best["transcendentals_per_eval"],
-        "in_solver": {"batch": best["batch"], "devices": best["devices"],
-                      "vf_evals_per_s": best["vf_evals_per_s"], "gflops": solver_gflops,
-                      "fraction_of_peak": solver_gflops / peak["peak_gflops"],
-                      "gflops_per_cpu_second": solver_gflops / best["cpu_per_wall"]},
-        "vf_only_one_device": {"batch": vf_best["batch"], "evals_per_s": vf_best["evals_per_s"],
-                               "gflops": vf_gflops,
-                               "gflops_per_cpu_second": vf_gflops / vf_best["cpu_per_wall"],
-                               "fraction_of_one_core_peak":
-                                   vf_gflops / (peak["peak_gflops"] / peak["cores"])},
+        "in_solver": {
+            "batch": best["batch"],
+            "devices": best["devices"],
+            "vf_evals_per_s": best["vf_evals_per_s"],
+            "gflops": solver_gflops,
+            "fraction_of_peak": solver_gflops / peak["peak_gflops"],
+            "gflops_per_cpu_second": solver_gflops / best["cpu_per_wall"],
+        },
+        "vf_only_one_device": {
+            "batch": vf_best["batch"],
+            "evals_per_s": vf_best["evals_per_s"],
+            "gflops": vf_gflops,
+            "gflops_per_cpu_second": vf_gflops / vf_best["cpu_per_wall"],
+            "fraction_of_one_core_peak": vf_gflops / (peak["peak_gflops"] / peak["cores"]),
+        },
         "vf_share_of_step_time": EVALS_PER_STEP * per_core_vf_ns / step_ns_per_member,
         "per_cpu_second": "GFLOP per second of process CPU time: on a shared machine a "
-                          "child may get less than its cores; peak per core = peak / cores",
+        "child may get less than its cores; peak per core = peak / cores",
         "note": "flops = XLA cost_analysis of the vmapped vector field per member (the "
-                "jacfwd mass matrix and the unrolled solve included; transcendentals "
-                "counted apart, not as flops); in-solver rate = 13 evaluations per "
-                "lockstep step x member-steps/s; vf_share = 13 x vf-only time per eval "
-                "(one core) / step time per member per core",
-    }  # fmt: skip
+        "jacfwd mass matrix and the unrolled solve included; transcendentals "
+        "counted apart, not as flops); in-solver rate = 13 evaluations per "
+        "lockstep step x member-steps/s; vf_share = 13 x vf-only time per eval "
+        "(one core) / step time per member per core",
+    }
 
 
 def options_accuracy(spec, acc, args, log) -> dict:
@@ -606,9 +714,11 @@ def options_accuracy(spec, acc, args, log) -> dict:
     mine["errors_vs_default_model_reference"] = accuracy_errors(
         w["default"]["observables"], full_ref
     )
-    log(f"options {spec['options']}: window {w['default']['num_steps']} steps (default model "
+    log(
+        f"options {spec['options']}: window {w['default']['num_steps']} steps (default model "
         f"{acc['window']['default']['num_steps']}); errors vs the default model's reference "
-        f"{mine.get('errors_vs_default_model_reference')}")  # fmt: skip
+        f"{mine.get('errors_vs_default_model_reference')}"
+    )
     return mine
 
 
@@ -622,19 +732,24 @@ def ratios(records, acc, sc_res, scenario, steps) -> dict:
     def jax_window_s(r):  # per trajectory, nominal window steps, this record's cost
         return (max(r["fixed_s"], 0.0) + r["s_per_lockstep_step"] * win["num_steps"]) / r["batch"]
 
-    full_steps = (acc["full"]["default"]["num_steps"] if "full" in acc else
-                  float(np.mean(steps)))  # fmt: skip
+    full_steps = acc["full"]["default"]["num_steps"] if "full" in acc else float(np.mean(steps))
     for method, m in sc_res["window"]["methods"].items():
         rec = m["matched"] or (m["ladder"][-1] if m["ladder"] else None)
         if rec is None:
             continue
         sp = rec["wall_s"]
         lower = not rec.get("completed") or m["matched"] is None
-        d = {"scipy_rtol": rec["rtol"], "scipy_window_s": sp,
-             "scipy_matched": m["matched"] is not None,
-             "scipy_time_is_lower_bound": not rec.get("completed", False),
-             "vs_best_batch": {"batch": best["batch"], "devices": best["devices"],
-                               "ratio": sp / jax_window_s(best)}}  # fmt: skip
+        d = {
+            "scipy_rtol": rec["rtol"],
+            "scipy_window_s": sp,
+            "scipy_matched": m["matched"] is not None,
+            "scipy_time_is_lower_bound": not rec.get("completed", False),
+            "vs_best_batch": {
+                "batch": best["batch"],
+                "devices": best["devices"],
+                "ratio": sp / jax_window_s(best),
+            },
+        }
         if single:
             d["vs_batch_1"] = sp / jax_window_s(single)
         # full retrievals: scipy measured (full part) or scaled by JAX's step ratio
@@ -662,26 +777,34 @@ def targets(records, ratio, scenario) -> dict:
     dop = ratio.get("DOP853", {})
     r = dop.get("full_ratio_best_batch")
     return {
-        f"{n}_retrievals_s": t, "best_batch": best["batch"], "devices": best["devices"],
-        "met_time": t <= TARGET_S, "speedup_needed_for_time": t / TARGET_S,
-        "ratio_vs_dop853": r, "met_ratio": None if r is None else r >= TARGET_RATIO,
+        f"{n}_retrievals_s": t,
+        "best_batch": best["batch"],
+        "devices": best["devices"],
+        "met_time": t <= TARGET_S,
+        "speedup_needed_for_time": t / TARGET_S,
+        "ratio_vs_dop853": r,
+        "met_ratio": None if r is None else r >= TARGET_RATIO,
         "speedup_needed_for_ratio": None if r is None else TARGET_RATIO / r,
-    }  # fmt: skip
+    }
 
 
 def print_table(records, log) -> None:
-    log(f"{'dev':>3s} {'B':>5s} {'rows':>5s} {'compile':>7s} {'fixed':>6s} {'ms/step':>8s} "
+    log(
+        f"{'dev':>3s} {'B':>5s} {'rows':>5s} {'compile':>7s} {'fixed':>6s} {'ms/step':>8s} "
         f"{'us/mem-step':>11s} {'ret/s':>7s} {'cpu/wall':>8s} {'RSS MB':>7s} {'truth ret/s':>11s}"
-        f" {'pred/meas':>9s}")  # fmt: skip
+        f" {'pred/meas':>9s}"
+    )
     for r in sorted(records, key=lambda r: (r["devices"], r["batch"])):
         t = r.get("truth")
         tr = ""
         if t:
             tr = f"{t['retrievals_per_s']:11.3f} {t['predicted_wall_s'] / t['wall_s']:9.2f}"
-        log(f"{r['devices']:3d} {r['batch']:5d} {r['rows_computed']:5d} {r['compile_s']:7.1f} "
+        log(
+            f"{r['devices']:3d} {r['batch']:5d} {r['rows_computed']:5d} {r['compile_s']:7.1f} "
             f"{r['fixed_s']:6.3f} {r['s_per_lockstep_step'] * 1e3:8.3f} "
             f"{1e6 / r['member_steps_per_s']:11.2f} {r['predicted']['retrievals_per_s']:7.3f} "
-            f"{r['cpu_per_wall']:8.2f} {r['peak_rss_mb']:7.0f} {tr}")  # fmt: skip
+            f"{r['cpu_per_wall']:8.2f} {r['peak_rss_mb']:7.0f} {tr}"
+        )
 
 
 # ======================================================================================
@@ -820,33 +943,47 @@ def run_scenario(args, scenario, options) -> dict:
     args = resolve_args(args, scenario)
     spec, spec_path = spec_dict(args, scenario, options)
     info, peak = machine_info(), fp64_peak()
-    log(f"{scenario} ({spec_path}, options {options or 'default'}): {info['cpu_model']}, "
+    log(
+        f"{scenario} ({spec_path}, options {options or 'default'}): {info['cpu_model']}, "
         f"{peak['cores']} cores, {peak['ghz']:.2f} GHz, {peak['isa']}, "
-        f"jax {info['versions'].get('jax')}, load {os.getloadavg()[0]:.2f}")  # fmt: skip
+        f"jax {info['versions'].get('jax')}, load {os.getloadavg()[0]:.2f}"
+    )
 
     vf = run_child("vf", {"spec": spec, "vf_batches": args.vf_batches}, 1, log)
     for b in vf["batches"]:
-        log(f"vf only, 1 device, B={b['batch']:5d}: {b['ns_per_eval']:8.0f} ns/eval, "
+        log(
+            f"vf only, 1 device, B={b['batch']:5d}: {b['ns_per_eval']:8.0f} ns/eval, "
             f"{b['flops_per_eval']:.0f} flops + {b['transcendentals_per_eval']:.0f} "
-            f"transcendentals per eval, cpu/wall {b['cpu_per_wall']:.2f}")  # fmt: skip
+            f"transcendentals per eval, cpu/wall {b['cpu_per_wall']:.2f}"
+        )
 
     records = []
     for D in args.devices_l:
         for B in args.batches_l:
             if B == 1 and D != args.devices_l[0]:
                 continue  # B = 1 is the unbatched single-device program
-            payload = {"spec": spec, "batch": B, "member_steps": args.member_steps_v,
-                       "curve": args.curve,
-                       "truth": B in args.truth_l and D == max(args.devices_l)}  # fmt: skip
+            payload = {
+                "spec": spec,
+                "batch": B,
+                "member_steps": args.member_steps_v,
+                "curve": args.curve,
+                "truth": B in args.truth_l and D == max(args.devices_l),
+            }
             r = run_child("batch", payload, 1 if B == 1 else D, log)
             records.append(r)
             t = r.get("truth")
-            log(f"{r['devices']} dev B={B:5d} ({r['rows_computed']} rows): compile "
+            log(
+                f"{r['devices']} dev B={B:5d} ({r['rows_computed']} rows): compile "
                 f"{r['compile_s']:5.1f} s, {r['s_per_lockstep_step'] * 1e3:8.3f} ms/step "
                 f"(+{r['fixed_s']:.3f} s), {B / r['s_per_lockstep_step']:9.0f} member-steps/s, "
                 f"cpu/wall {r['cpu_per_wall']:.2f}, peak RSS {r['peak_rss_mb']:.0f} MB"
-                + (f"; full: {t['wall_s']:.2f} s = {t['retrievals_per_s']:.3f} ret/s, "
-                   f"steps {min(t['num_steps'])}-{max(t['num_steps'])}" if t else ""))  # fmt: skip
+                + (
+                    f"; full: {t['wall_s']:.2f} s = {t['retrievals_per_s']:.3f} ret/s, "
+                    f"steps {min(t['num_steps'])}-{max(t['num_steps'])}"
+                    if t
+                    else ""
+                )
+            )
 
     steps, steps_source = step_distribution(records, scenario)
     derive(records, steps, scenario)
@@ -855,8 +992,12 @@ def run_scenario(args, scenario, options) -> dict:
     acc = sc_res = ratio = None
     if not args.no_scipy:
         base_spec = {**spec, "options": {}}
-        acc = run_child("accuracy", {"spec": base_spec, "window": args.window_v,
-                                     "full": args.scipy_full_v}, 1, log)  # fmt: skip
+        acc = run_child(
+            "accuracy",
+            {"spec": base_spec, "window": args.window_v, "full": args.scipy_full_v},
+            1,
+            log,
+        )
         if options:
             acc["with_options"] = options_accuracy(spec, acc, args, log)
         sc_res = run_scipy(spec, acc, args, log)
@@ -864,14 +1005,15 @@ def run_scenario(args, scenario, options) -> dict:
 
     print_table(records, log)
     tg = targets(records, ratio or {}, scenario)
-    log(f"steps per full retrieval ({steps_source}): mean {np.mean(steps):.0f}, "
-        f"max {max(steps)}")  # fmt: skip
-    log(f"FP64: {fp64['flops_per_eval']:.0f} flops/eval; in solver "
+    log(f"steps per full retrieval ({steps_source}): mean {np.mean(steps):.0f}, max {max(steps)}")
+    log(
+        f"FP64: {fp64['flops_per_eval']:.0f} flops/eval; in solver "
         f"{fp64['in_solver']['gflops']:.2f} GFLOP/s = "
         f"{100 * fp64['in_solver']['fraction_of_peak']:.1f} % of {peak['peak_gflops']:.0f} "
         f"GFLOP/s; vf alone {fp64['vf_only_one_device']['gflops']:.2f} GFLOP/s/core = "
         f"{100 * fp64['vf_only_one_device']['fraction_of_one_core_peak']:.1f} % of a core; "
-        f"vf share of step time {100 * fp64['vf_share_of_step_time']:.0f} %")  # fmt: skip
+        f"vf share of step time {100 * fp64['vf_share_of_step_time']:.0f} %"
+    )
     for method, d in (ratio or {}).items():
         log(
             f"ratio vs scipy {method} (rtol {d['scipy_rtol']:.0e}"
@@ -881,33 +1023,51 @@ def run_scenario(args, scenario, options) -> dict:
             + f"; full retrievals {d['full_ratio_best_batch']:.0f}x ({d['scipy_full_how']})"
         )
     n = TARGETS[scenario]
-    log(f"targets: {n} retrievals in {tg[f'{n}_retrievals_s']:.0f} s (B={tg['best_batch']}, "
+    log(
+        f"targets: {n} retrievals in {tg[f'{n}_retrievals_s']:.0f} s (B={tg['best_batch']}, "
         f"{tg['devices']} dev; target {TARGET_S:.0f} s -> x{tg['speedup_needed_for_time']:.2f}"
-        f" needed); ratio {tg['ratio_vs_dop853']} (target {TARGET_RATIO:.0f})")  # fmt: skip
+        f" needed); ratio {tg['ratio_vs_dop853']} (target {TARGET_RATIO:.0f})"
+    )
 
-    return _clean({
-        "benchmark": "retrieval throughput vs batch size, and scipy baseline "
-                     "(benchmarks/throughput.py, issue #4)",
-        "scenario": scenario, "mode": "quick" if args.quick else "full",
-        "options": options, "spec": spec_path, "machine": {**info, "fp64_peak": peak},
-        "command": " ".join([Path(sys.executable).name] + sys.argv),
-        "method": {
-            "curve": args.curve + (": theta windows of the sweep's program (t1_factor "
-                     "traced), fit wall = fixed + slope x lockstep steps; full chunk predicted "
-                     "as fixed + slope x E[max steps of B members]; retrievals/s = B / that"
-                     if args.curve == "window" else ": full retrievals timed at every B "
-                     "(fit through them; prediction = E[max steps] x their cost per step)"),
-            "steps_per_retrieval": {"source": steps_source, "values": steps},
-            "compile": "first call - min of the next two calls of the same window (several "
-                       "devices: one compile per device, in parallel threads)",
-            "memory": "peak RSS (ru_maxrss) of each configuration's own process",
-            "cpu_per_wall": "process CPU time / wall time of the longest window (2 = both cores)",
-            "scipy": "numpy_port under solve_ivp on the nominal window; matched = loosest rtol "
-                     "with impulse and tension errors <= the JAX default's (vs Dopri8 rtol 1e-10)",
-        },
-        "records": records, "vf": vf, "fp64": fp64, "accuracy": acc, "scipy": sc_res,
-        "ratios": ratio, "targets": tg, "total_wall_s": time.perf_counter() - t_start,
-    })  # fmt: skip
+    return _clean(
+        {
+            "benchmark": "retrieval throughput vs batch size, and scipy baseline "
+            "(benchmarks/throughput.py, issue #4)",
+            "scenario": scenario,
+            "mode": "quick" if args.quick else "full",
+            "options": options,
+            "spec": spec_path,
+            "machine": {**info, "fp64_peak": peak},
+            "command": " ".join([Path(sys.executable).name] + sys.argv),
+            "method": {
+                "curve": args.curve
+                + (
+                    ": theta windows of the sweep's program (t1_factor "
+                    "traced), fit wall = fixed + slope x lockstep steps; full chunk predicted "
+                    "as fixed + slope x E[max steps of B members]; retrievals/s = B / that"
+                    if args.curve == "window"
+                    else ": full retrievals timed at every B "
+                    "(fit through them; prediction = E[max steps] x their cost per step)"
+                ),
+                "steps_per_retrieval": {"source": steps_source, "values": steps},
+                "compile": "first call - min of the next two calls of the same window (several "
+                "devices: one compile per device, in parallel threads)",
+                "memory": "peak RSS (ru_maxrss) of each configuration's own process",
+                "cpu_per_wall": "process CPU time / wall time of the longest window "
+                "(2 = both cores)",
+                "scipy": "numpy_port under solve_ivp on the nominal window; matched = loosest rtol "
+                "with impulse and tension errors <= the JAX default's (vs Dopri8 rtol 1e-10)",
+            },
+            "records": records,
+            "vf": vf,
+            "fp64": fp64,
+            "accuracy": acc,
+            "scipy": sc_res,
+            "ratios": ratio,
+            "targets": tg,
+            "total_wall_s": time.perf_counter() - t_start,
+        }
+    )
 
 
 def main(argv=None) -> int:

@@ -29,8 +29,10 @@ _pytest_approx = pytest.approx
 
 def _reject_jax(value, role):
     if isinstance(value, jax.Array):
-        raise TypeError(f"pytest.approx got a JAX array as its {role}: convert it with "
-                        f"float(...) or np.asarray(...) first (tests/conftest.py)")
+        raise TypeError(
+            f"pytest.approx got a JAX array as its {role}: convert it with "
+            f"float(...) or np.asarray(...) first (tests/conftest.py)"
+        )
 
 
 class _NoJaxApprox:
@@ -68,8 +70,15 @@ XDIST_GROUPS = {
 }
 # the files whose tests take longest (minutes: compiling gradients, whole notebooks):
 # started first on the free workers
-LONGEST_FIRST = ("test_tuning.py", "test_notebooks.py", "test_stiff.py", "test_sweep.py",
-                 "test_sweep_cluster.py", "test_mixed.py", "test_fig2.py")
+LONGEST_FIRST = (
+    "test_tuning.py",
+    "test_notebooks.py",
+    "test_stiff.py",
+    "test_sweep.py",
+    "test_sweep_cluster.py",
+    "test_mixed.py",
+    "test_fig2.py",
+)
 
 
 def pytest_collection_modifyitems(config, items):

@@ -11,8 +11,9 @@ from tether_jax.cli import main
 
 
 def _run(args):
-    return subprocess.run([sys.executable, "-m", "tether_jax.cli", *args], capture_output=True,
-                          text=True, timeout=300)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "tether_jax.cli", *args], capture_output=True, text=True, timeout=300
+    )
 
 
 @pytest.mark.parametrize(
@@ -44,9 +45,16 @@ def test_simulate_json_keys(tmp_path, capsys):
     rc = main(["simulate", "fig2", "--json", "--max-steps", "300", "--out", str(tmp_path)])
     assert rc == 0
     out = json.loads(capsys.readouterr().out)
-    for key in ("status", "retrieval_time_s", "impulse_Ns", "min_tension_N",
-                "min_tension_below_3km_N", "slack_length_m", "max_abs_alpha_minus_pi_deg",
-                "max_abs_gamma_deg"):  # fmt: skip
+    for key in (
+        "status",
+        "retrieval_time_s",
+        "impulse_Ns",
+        "min_tension_N",
+        "min_tension_below_3km_N",
+        "slack_length_m",
+        "max_abs_alpha_minus_pi_deg",
+        "max_abs_gamma_deg",
+    ):
         assert key in out
     assert set(out["impulse_Ns"]) >= {"alpha", "gamma", "c", "total"}
     assert out["status"] == "solver_failure"  # 300 steps cannot reach 250 m
@@ -67,8 +75,16 @@ def test_modes_json(capsys):
     out = json.loads(capsys.readouterr().out)
     assert out["length_m"] == 250.0
     f = out["frequencies"]
-    assert set(f) == {"pitch", "roll", "inplane_1", "inplane_2", "outofplane_1",
-                      "outofplane_2", "longitudinal_1", "longitudinal_2"}  # fmt: skip
+    assert set(f) == {
+        "pitch",
+        "roll",
+        "inplane_1",
+        "inplane_2",
+        "outofplane_1",
+        "outofplane_2",
+        "longitudinal_1",
+        "longitudinal_2",
+    }
     assert f["pitch"] == pytest.approx(3**0.5, rel=1e-4)
     assert f["roll"] == pytest.approx(2.0, rel=1e-4)
     assert f["inplane_1"] == pytest.approx(175.3, rel=2e-3)

@@ -46,8 +46,9 @@ def test_eq18_is_the_special_case_of_eqs_13_15_16():
 
 def test_laws_are_finite_at_zero_length_rate():
     # K = c + d/(-eta') is singular at eta' = 0 but every law uses K eta' (finite)
-    T = nondimensional_thrusts(tj.fig4_gains(), jnp.zeros(8), jnp.ones(8) * 1e-3, 0.0, 0.0,
-                               10.0, 5e3)  # fmt: skip
+    T = nondimensional_thrusts(
+        tj.fig4_gains(), jnp.zeros(8), jnp.ones(8) * 1e-3, 0.0, 0.0, 10.0, 5e3
+    )
     assert np.all(np.isfinite(np.asarray(T)))
 
 

@@ -32,8 +32,16 @@ DOCS = ROOT / "docs"
 SKIP_MARK = "<!-- skip-test -->"
 PYTHON_DOCS = ("api.md", "performance.md")
 FENCE = re.compile(r"^```\s*([\w-]*)\s*$")
-API_MODULES = ("linear", "sweep", "sweep_store", "sweep_report", "sweep_cluster", "tuning",
-               "report", "plots")  # fmt: skip
+API_MODULES = (
+    "linear",
+    "sweep",
+    "sweep_store",
+    "sweep_report",
+    "sweep_cluster",
+    "tuning",
+    "report",
+    "plots",
+)
 
 
 def fenced_blocks(path: Path, lang: str):
@@ -58,10 +66,17 @@ def fenced_blocks(path: Path, lang: str):
     return out
 
 
-PY_BLOCKS = [(name, line, code, skipped) for name in PYTHON_DOCS
-             for line, code, skipped in fenced_blocks(DOCS / name, "python")]  # fmt: skip
-CONSOLE = [(line, cmd, skipped) for line, code, skipped in fenced_blocks(DOCS / "cli.md", "console")
-           for cmd in code.splitlines() if cmd.startswith("$ tether-jax")]  # fmt: skip
+PY_BLOCKS = [
+    (name, line, code, skipped)
+    for name in PYTHON_DOCS
+    for line, code, skipped in fenced_blocks(DOCS / name, "python")
+]
+CONSOLE = [
+    (line, cmd, skipped)
+    for line, code, skipped in fenced_blocks(DOCS / "cli.md", "console")
+    for cmd in code.splitlines()
+    if cmd.startswith("$ tether-jax")
+]
 
 
 def _cli_args(cmd: str) -> list[str]:
@@ -82,8 +97,9 @@ def test_the_docs_have_examples():
     assert len(CONSOLE) >= 10 and any(not skipped for _, _, skipped in CONSOLE)
 
 
-@pytest.mark.parametrize("name, line, code, skipped", PY_BLOCKS,
-                         ids=[f"{b[0]}:{b[1]}" for b in PY_BLOCKS])  # fmt: skip
+@pytest.mark.parametrize(
+    "name, line, code, skipped", PY_BLOCKS, ids=[f"{b[0]}:{b[1]}" for b in PY_BLOCKS]
+)
 def test_python_example(name, line, code, skipped, workdir, monkeypatch):
     compiled = compile(code, f"docs/{name}:{line}", "exec")  # syntax, even when skipped
     if skipped:
@@ -128,9 +144,13 @@ def test_cli_example(line, cmd, skipped, workdir, monkeypatch, capsys):
 
 
 def _public_names(module):
-    return [n for n, o in vars(module).items() if not n.startswith("_")
-            and (inspect.isfunction(o) or inspect.isclass(o))
-            and getattr(o, "__module__", None) == module.__name__]  # fmt: skip
+    return [
+        n
+        for n, o in vars(module).items()
+        if not n.startswith("_")
+        and (inspect.isfunction(o) or inspect.isclass(o))
+        and getattr(o, "__module__", None) == module.__name__
+    ]
 
 
 def test_api_reference_is_complete():

@@ -85,8 +85,12 @@ def test_grad_of_vector_field_matches_central_differences(setup):
     g = jax.grad(scalar)(y)
     # central differences, step scaled to each component (the state spans 1e-4 .. 3)
     h = 1e-6 * np.maximum(np.abs(np.asarray(y)), 1e-4)
-    fd = np.array([(scalar(y.at[i].add(h[i])) - scalar(y.at[i].add(-h[i]))) / (2 * h[i])
-                   for i in range(8 + 8 + 1)])  # fmt: skip
+    fd = np.array(
+        [
+            (scalar(y.at[i].add(h[i])) - scalar(y.at[i].add(-h[i]))) / (2 * h[i])
+            for i in range(8 + 8 + 1)
+        ]
+    )
     # O(h^2) truncation + cancellation: 1e-5 relative to the gradient's scale
     np.testing.assert_allclose(np.asarray(g[:17]), fd, rtol=1e-5, atol=1e-5 * np.abs(fd).max())
 

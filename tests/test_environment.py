@@ -61,15 +61,13 @@ def test_corotating_wind_gives_out_of_plane_force_at_equator(paper):
     orbit, q, qd, L = _nominal(paper)
     P_equator = env.aerodynamic_forces(paper, orbit, 0.0, q, qd, 0.0, L, tj.ModelOptions())
     orbit_pole = orbit_at(paper, jnp.pi / 2)
-    P_pole = env.aerodynamic_forces(paper, orbit_pole, jnp.pi / 2, q, qd, 0.0, L,
-                                    tj.ModelOptions())  # fmt: skip
+    P_pole = env.aerodynamic_forces(paper, orbit_pole, jnp.pi / 2, q, qd, 0.0, L, tj.ModelOptions())
     # polar orbit: the wind (omega_E x r) is normal to the plane, largest at the equator
     assert abs(float(P_equator[1])) > 10 * abs(float(P_pole[1]))
 
 
 def test_tether_drag_option_adds_transverse_forces(paper):
     orbit, q, qd, L = _nominal(paper)
-    P = env.aerodynamic_forces(paper, orbit, 0.0, q, qd, 0.0, L,
-                               tj.ModelOptions(tether_drag=True))  # fmt: skip
+    P = env.aerodynamic_forces(paper, orbit, 0.0, q, qd, 0.0, L, tj.ModelOptions(tether_drag=True))
     assert float(P[4]) != 0.0  # in-plane B1 from the along-track flow
     assert np.all(np.isfinite(np.asarray(P)))

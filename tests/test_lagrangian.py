@@ -407,8 +407,18 @@ def test_printed_elastic_coefficients_fail(group):
     # predicted printed - exact, from the coefficient differences alone
     d1 = W2 * (40 / 3 - 20 / 9)  # pi^2 Omega^2 (40/(3 pi^2) - 20/(9 pi^2))
     d2 = 4 * W2 * (10 / 3 - 5 / 9)
-    pred = np.array([0, 0, d1 * c2 * a2, d2 * c2 * a1, d1 * c2 * b2 - PI2**2 * W2 * 6 * b1 * b2**2,
-                     d2 * c2 * b1, 0, 0])  # fmt: skip
+    pred = np.array(
+        [
+            0,
+            0,
+            d1 * c2 * a2,
+            d2 * c2 * a1,
+            d1 * c2 * b2 - PI2**2 * W2 * 6 * b1 * b2**2,
+            d2 * c2 * b1,
+            0,
+            0,
+        ]
+    )
     scale = float(jnp.max(jnp.abs(ref.scaled_stiffness_force(q, nu, wc2))))
     # the prediction holds to round-off (so these are the only printed elastic errors) ...
     np.testing.assert_allclose(err, pred, rtol=0, atol=1e-12 * scale)

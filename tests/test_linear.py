@@ -60,17 +60,35 @@ OMEGA_C, OMEGA_1 = 61.9, 20.0  # the 20 km values of the notes' table
 def nu0():
     c1 = 3.0 / OMEGA_C**2
     W2 = OMEGA_1**2 / (PI2 * c1)
-    nd = NDGroups(nu=jnp.asarray(0.0), omega_c2=jnp.asarray(OMEGA_C**2),
-                  Omega2=jnp.asarray(W2), F=jnp.asarray(0.0), G=jnp.asarray(1.0))  # fmt: skip
+    nd = NDGroups(
+        nu=jnp.asarray(0.0),
+        omega_c2=jnp.asarray(OMEGA_C**2),
+        Omega2=jnp.asarray(W2),
+        F=jnp.asarray(0.0),
+        G=jnp.asarray(1.0),
+    )
     q_ref = linear.nominal_state(c1, 0.0)
     lin = linear.linearize(nd=nd, eta_p=ETA_P, eta_pp=ETA_PP, q_ref=q_ref)
-    printed = linear.linearize(nd=nd, eta_p=ETA_P, eta_pp=ETA_PP, q_ref=q_ref,
-                               options=tj.ModelOptions(coupling_83_times_eta=False))  # fmt: skip
+    printed = linear.linearize(
+        nd=nd,
+        eta_p=ETA_P,
+        eta_pp=ETA_PP,
+        q_ref=q_ref,
+        options=tj.ModelOptions(coupling_83_times_eta=False),
+    )
     paper = linear.paper_matrices(ETA_P, OMEGA_1, OMEGA_C, eta_pp=ETA_PP)
-    paper_printed = linear.paper_matrices(ETA_P, OMEGA_1, OMEGA_C, eta_pp=ETA_PP,
-                                          coupling_83_times_eta=False)  # fmt: skip
-    return dict(lin=lin, printed=printed, paper=paper, paper_printed=paper_printed, c1=c1,
-                nd=nd, q_ref=q_ref)  # fmt: skip
+    paper_printed = linear.paper_matrices(
+        ETA_P, OMEGA_1, OMEGA_C, eta_pp=ETA_PP, coupling_83_times_eta=False
+    )
+    return dict(
+        lin=lin,
+        printed=printed,
+        paper=paper,
+        paper_printed=paper_printed,
+        c1=c1,
+        nd=nd,
+        q_ref=q_ref,
+    )
 
 
 def _dropped(c1):
@@ -152,8 +170,9 @@ def test_longitudinal_11c(nu0):
     f_abs = np.asarray(linear.absolute_forcing(lin))
     assert f_abs[C1] == pytest.approx(P["f"], rel=1e-13)  # 3 - (eta'' + eta'^2)
     # the C2 columns (neglected in 11c) and the alpha' coupling
-    np.testing.assert_allclose([M[C1, C2], C[C1, C2], C[C1, ALPHA]], [1.0, 2 * ETA_P, -2.0],
-                               atol=1e-14)  # fmt: skip
+    np.testing.assert_allclose(
+        [M[C1, C2], C[C1, C2], C[C1, ALPHA]], [1.0, 2 * ETA_P, -2.0], atol=1e-14
+    )
 
 
 @pytest.mark.parametrize("eq,mass,rows,col", [("12", "11a", OOP, 1), ("14", "11b", INP, 0)])
@@ -179,8 +198,9 @@ def test_inverse_mass_forms_12_14(nu0, eq, mass, rows, col):
     A = np.asarray(lin.A)
     rows8 = [r + 8 for r in rows]
     np.testing.assert_allclose(-A[np.ix_(rows8, rows8)], Pi["C"] + Minv @ dC, atol=1e-13)
-    np.testing.assert_allclose(-A[np.ix_(rows8, rows)], Pi["K"] + Minv @ dK,
-                               atol=1e-12 * OMEGA_1**2)  # fmt: skip
+    np.testing.assert_allclose(
+        -A[np.ix_(rows8, rows)], Pi["K"] + Minv @ dK, atol=1e-12 * OMEGA_1**2
+    )
     G = np.asarray(lin.G)
     np.testing.assert_allclose(G[rows8, col], (1.0 + nu0["c1"]) * Pi["b"], atol=1e-15)
     f_abs = linear.absolute_forcing(lin)
@@ -194,8 +214,7 @@ def test_physical_nu_approaches_the_limit(paper):
     by O(nu): relative Frobenius norms of M, C, K differences <= 3 nu."""
     nd = linear.circular_groups(paper, 250.0)
     nu = float(nd.nu)
-    nd_lim = NDGroups(nu=jnp.asarray(0.0), omega_c2=nd.omega_c2, Omega2=nd.Omega2, F=nd.F,
-                      G=nd.G)  # fmt: skip
+    nd_lim = NDGroups(nu=jnp.asarray(0.0), omega_c2=nd.omega_c2, Omega2=nd.Omega2, F=nd.F, G=nd.G)
     q_ref = linear.equilibrium(paper, 250.0)["q"]
     a = linear.linearize(nd=nd, eta_p=ETA_P, q_ref=q_ref)
     b = linear.linearize(nd=nd_lim, eta_p=ETA_P, q_ref=q_ref)
@@ -247,8 +266,9 @@ def test_linearize_matches_vector_field_jacobian():
         np.testing.assert_allclose(J[8:16, :16], A[8:, :], rtol=0, atol=tol)
         np.testing.assert_allclose(J[:8, :16], A[:8, :], atol=0)
         # and the vector field's q'' at the reference is qdd_ref
-        np.testing.assert_allclose(np.asarray(f[QD]), np.asarray(lin.qdd_ref), rtol=1e-9,
-                                   atol=1e-12)  # fmt: skip
+        np.testing.assert_allclose(
+            np.asarray(f[QD]), np.asarray(lin.qdd_ref), rtol=1e-9, atol=1e-12
+        )
 
 
 # ---- fixed-length equilibrium ------------------------------------------------------
@@ -308,8 +328,12 @@ def test_equilibrium_paper_values(paper):
 # ---- natural frequencies -----------------------------------------------------------
 
 # notes sec. 4 table: omega_c, Omega, omega_1, stiff C2 mode (per rad of theta)
-TABLE = {100e3: (27.7, 44.6, 9.57, 150.8), 20e3: (61.9, 222.9, 20.0, 729.0),
-         3e3: (159.8, 1486.0, 50.7, 4822.0), 250.0: (553.6, 17833.0, 175.0, 57793.0)}  # fmt: skip
+TABLE = {
+    100e3: (27.7, 44.6, 9.57, 150.8),
+    20e3: (61.9, 222.9, 20.0, 729.0),
+    3e3: (159.8, 1486.0, 50.7, 4822.0),
+    250.0: (553.6, 17833.0, 175.0, 57793.0),
+}
 
 
 @pytest.fixture(scope="module")
@@ -359,9 +383,14 @@ def test_natural_frequencies(freq_table, L):
 
 # ---- simplified closed loop (12)/(14)/(11c) with (13)/(15)/(16) --------------------
 
-THRESH = {"K_gamma": ("out_of_plane", 2.0), "K_A1": ("out_of_plane", 3 / k),
-          "K_A2": ("out_of_plane", 6 / k), "K_alpha": ("in_plane", 2.0),
-          "K_B1": ("in_plane", 3 / k), "K_B2": ("in_plane", 6 / k)}  # fmt: skip
+THRESH = {
+    "K_gamma": ("out_of_plane", 2.0),
+    "K_A1": ("out_of_plane", 3 / k),
+    "K_A2": ("out_of_plane", 6 / k),
+    "K_alpha": ("in_plane", 2.0),
+    "K_B1": ("in_plane", 3 / k),
+    "K_B2": ("in_plane", 6 / k),
+}
 
 
 def _set_gain(gains, name, value):
@@ -396,7 +425,8 @@ def test_closed_loop_paper_gains_stable():
         np.testing.assert_allclose(
             np.diag(cl["out_of_plane"]["C"]),
             np.array([2 - G["K_gamma"], 3 - k * G["K_A1"], 3 - k / 2 * G["K_A2"]]) * C_TILDE,
-            atol=1e-13)  # fmt: skip
+            atol=1e-13,
+        )
         # K_0 = 2 cancels alpha's 2 eta' forcing, leaves -4k eta' on B1 (Fig. 4: K_0 = 2)
     f = linear.closed_loop(fig4_gains(), C_TILDE, 9.57, 27.7)["in_plane"]["f"]
     np.testing.assert_allclose(f, [0.0, -4 * k * C_TILDE, 0.0], atol=1e-15)
@@ -440,12 +470,14 @@ def test_closed_loop_threshold_shift_at_100km():
     K_A2 13.33 -> 16.61); the displacement falls off as omega_1^-2 (x16 from 50 to 200)."""
     shifts = {}
     for name, expect in (("K_gamma", 2.0819), ("K_A1", 6.1115), ("K_A2", 16.6056)):
-        roots, _ = _crossings(name, C_TILDE, 9.57, 27.7, 0.5 * THRESH[name][1],
-                              1.5 * THRESH[name][1])  # fmt: skip
+        roots, _ = _crossings(
+            name, C_TILDE, 9.57, 27.7, 0.5 * THRESH[name][1], 1.5 * THRESH[name][1]
+        )
         assert len(roots) == 1 and roots[0] == pytest.approx(expect, rel=1e-3)
         for w1 in (50.0, 200.0):
-            r, _ = _crossings(name, C_TILDE, w1, 100.0, 0.8 * THRESH[name][1],
-                              1.2 * THRESH[name][1], n=41)  # fmt: skip
+            r, _ = _crossings(
+                name, C_TILDE, w1, 100.0, 0.8 * THRESH[name][1], 1.2 * THRESH[name][1], n=41
+            )
             shifts[name, w1] = abs(r[0] / THRESH[name][1] - 1)
     for name in ("K_A1", "K_A2"):
         assert 10 < shifts[name, 50.0] / shifts[name, 200.0] < 24
@@ -464,8 +496,13 @@ def uncontrolled_run():
     # one compilation of the vmapped quasi-steady solve: always called on n_save lengths
     qs_fn = jax.jit(jax.vmap(lambda L: linear.quasi_steady_state(p, L, C_TILDE)))
     q0 = qs_fn(jnp.full((n_save,), p.L_initial))[0].at[GAMMA].set(math.radians(1.0))
-    sc = Scenario(name="uncontrolled", q0=q0, qd0=jnp.zeros(8), schedule=Exponential(C_TILDE),
-                  control=linear.uncontrolled())  # fmt: skip
+    sc = Scenario(
+        name="uncontrolled",
+        q0=q0,
+        qd0=jnp.zeros(8),
+        schedule=Exponential(C_TILDE),
+        control=linear.uncontrolled(),
+    )
     res = tj.simulate(p, sc, rtol=1e-8, atol=1e-10, n_save=n_save)
     h = {n: np.asarray(v) for n, v in res.history.items()}
     ok = np.isfinite(h["theta"])

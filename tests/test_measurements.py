@@ -106,7 +106,7 @@ def test_angle_rates_are_theta_derivatives_of_angles():
 
     rates = jax.jit(jax.vmap(jax.jacfwd(values), in_axes=(None, 0, 0, 0, 0)))(0.0, q, qd, L, eta_p)
     s = jax.vmap(ms.sensor_values)(q, qd, L, eta_p)
-    np.testing.assert_allclose(s[:, ms.N_VALUES:], rates, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(s[:, ms.N_VALUES :], rates, rtol=1e-12, atol=1e-12)
 
 
 def test_noise_free_estimate_jacobian_is_the_observability_projection():
@@ -230,6 +230,9 @@ def test_estimate_feeds_the_control_laws():
     for i in range(5):
         qh, qdh = ms.measured_state(q[i], qd[i], L[i], eta_p[i], 0.0)
         args = (eta_p[i], 0.1, 20.0, L[i])
-        np.testing.assert_allclose(nondimensional_thrusts(gains, qh, qdh, *args),
-                                   nondimensional_thrusts(gains, q[i], qd[i], *args),
-                                   rtol=1e-12, atol=1e-13)
+        np.testing.assert_allclose(
+            nondimensional_thrusts(gains, qh, qdh, *args),
+            nondimensional_thrusts(gains, q[i], qd[i], *args),
+            rtol=1e-12,
+            atol=1e-13,
+        )

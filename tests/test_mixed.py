@@ -113,8 +113,9 @@ def test_fig4_motions_decay(fig4_result):
 
 def test_fig4_uses_less_impulse_than_thrusters_alone(fig4_result, fig2_result):
     # the paper's point: ~10,000 N s against ~50,000 N s with thrusters alone
-    assert (float(fig4_result.summary["impulse_total_Ns"])
-            < 0.5 * float(fig2_result.summary["impulse_total_Ns"]))  # fmt: skip
+    assert float(fig4_result.summary["impulse_total_Ns"]) < 0.5 * float(
+        fig2_result.summary["impulse_total_Ns"]
+    )
 
 
 # ---------- Fig. 3 ----------------------------------------------------------------
@@ -133,9 +134,10 @@ def test_fig3_rotations_decay_vibrations_grow(fig3_result):
     on = h["L"] < 20e3
     late = h["L"] < 8e3
     # rotations approach zero once the thrusters fire
-    assert np.abs(np.degrees(h["alpha_minus_pi"][late])).max() < 0.5 * np.abs(
-        np.degrees(h["alpha_minus_pi"][on])
-    ).max()
+    assert (
+        np.abs(np.degrees(h["alpha_minus_pi"][late])).max()
+        < 0.5 * np.abs(np.degrees(h["alpha_minus_pi"][on])).max()
+    )
     # transverse vibrations grow (no feedback): late peak exceeds the 20 km level
     amp = np.sqrt(h["A1"] ** 2 + h["A2"] ** 2)
     assert amp[late].max() > 2.0 * amp[on & (h["L"] > 15e3)].max()
@@ -166,10 +168,20 @@ def test_fig4_succeeds_with_noisy_measurements(paper, fig4_result):
     std = np.array([1e-5] * 4 + [0.01, 1e-5, 1e-5] + [1e-4] * 4 + [0.1, 1e-4, 1e-4])
     bias = np.array([2e-6] * 4 + [0.0, 2e-6, 2e-6] + [0.0] * 7)
     sc = tj.get_scenario("fig4")
-    ctl = Control(gains=sc.control.gains, L_on=sc.control.L_on, measured=True,
-                  noise=SensorNoise(std, bias, seed=1))  # fmt: skip
-    noisy = tj.Scenario(name="fig4-noisy", q0=sc.q0, qd0=sc.qd0, schedule=sc.schedule,
-                        control=ctl, options=sc.options)  # fmt: skip
+    ctl = Control(
+        gains=sc.control.gains,
+        L_on=sc.control.L_on,
+        measured=True,
+        noise=SensorNoise(std, bias, seed=1),
+    )
+    noisy = tj.Scenario(
+        name="fig4-noisy",
+        q0=sc.q0,
+        qd0=sc.qd0,
+        schedule=sc.schedule,
+        control=ctl,
+        options=sc.options,
+    )
     r = tj.summary_to_json(tj.simulate(paper, noisy))
     clean = tj.summary_to_json(fig4_result)
     assert r["status"] == "reached_final_length"

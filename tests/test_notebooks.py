@@ -20,8 +20,12 @@ CELL_TIMEOUT_S = 900  # one cell: the longest (a full tuning run) takes ~2.5 min
 
 def test_the_four_notebooks_exist():
     names = [p.name for p in NOTEBOOKS]
-    assert names == ["01_reproduce_paper.ipynb", "02_monte_carlo.ipynb",
-                     "03_gain_tuning.ipynb", "04_explore.ipynb"]  # fmt: skip
+    assert names == [
+        "01_reproduce_paper.ipynb",
+        "02_monte_carlo.ipynb",
+        "03_gain_tuning.ipynb",
+        "04_explore.ipynb",
+    ]
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
@@ -45,9 +49,13 @@ def test_notebook_runs(path, tmp_path, monkeypatch):
     monkeypatch.setenv("TETHER_JAX_NOTEBOOK_OUT", str(tmp_path))
     monkeypatch.setenv("MPLBACKEND", "agg")  # no display; `%matplotlib inline` overrides it
     nb = nbformat.read(path, as_version=4)
-    client = NotebookClient(nb, timeout=CELL_TIMEOUT_S, kernel_name="python3",
-                            allow_errors=False,
-                            resources={"metadata": {"path": str(path.parent)}})  # fmt: skip
+    client = NotebookClient(
+        nb,
+        timeout=CELL_TIMEOUT_S,
+        kernel_name="python3",
+        allow_errors=False,
+        resources={"metadata": {"path": str(path.parent)}},
+    )
     client.execute()  # raises CellExecutionError on the first failing cell
     outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs]
     assert not [o for o in outputs if o.output_type == "error"]

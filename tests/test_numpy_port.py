@@ -89,12 +89,12 @@ def test_eta_second_derivative_matches_jvp():
         qdd = jnp.asarray(rng.normal(size=8))
         ep = sc.schedule.eta_prime(params, theta, q, qd, eta)
         fn = lambda th, a, b, e: sc.schedule.eta_prime(params, th, a, b, e)  # noqa: E731
-        _, epp = jax.jvp(fn, (jnp.asarray(theta), q, qd, eta),
-                         (jnp.ones(()), qd, qdd, ep))  # fmt: skip
+        _, epp = jax.jvp(fn, (jnp.asarray(theta), q, qd, eta), (jnp.ones(()), qd, qdd, ep))
         L = P.L_initial * np.exp(y[16])
         thetadot, F, _, _ = numpy_port.orbit_at(P, theta)
-        ep_np, (e0, g_al, g_ga) = numpy_port.eta_prime(s, P, L, thetadot, F, y[:8].tolist(),
-                                                       y[8:16].tolist())  # fmt: skip
+        ep_np, (e0, g_al, g_ga) = numpy_port.eta_prime(
+            s, P, L, thetadot, F, y[:8].tolist(), y[8:16].tolist()
+        )
         assert ep_np == pytest.approx(float(ep), rel=1e-14, abs=1e-16)
         epp_np = e0 + g_al * float(qdd[0]) + g_ga * float(qdd[1])
         assert epp_np == pytest.approx(float(epp), rel=1e-11, abs=1e-14)

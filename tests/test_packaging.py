@@ -92,7 +92,8 @@ def test_constraints_pin_every_dependency_within_pyproject(group):
         name = _norm(r.name)
         assert name in pins, f"constraints.txt does not pin {r.name} ({r})"
         assert r.specifier.contains(pins[name], prereleases=True), (
-            f"constraints.txt pins {r.name}=={pins[name]}, outside pyproject.toml's {r}")
+            f"constraints.txt pins {r.name}=={pins[name]}, outside pyproject.toml's {r}"
+        )
 
 
 def test_oldest_tested_set_is_the_lower_bounds():
@@ -109,4 +110,5 @@ def test_oldest_tested_set_is_the_lower_bounds():
         assert _norm(r.name) in pins, f"constraints-oldest.txt does not pin {r.name}"
         assert pins[_norm(r.name)] == lower[0], (
             f"{r.name}: pyproject's lower bound {lower[0]} is not the tested "
-            f"{pins[_norm(r.name)]} of constraints-oldest.txt")
+            f"{pins[_norm(r.name)]} of constraints-oldest.txt"
+        )

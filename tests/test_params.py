@@ -23,9 +23,13 @@ def test_paper_preset_values(paper):
 @pytest.mark.parametrize(
     "L, nu, omega_c, Omega",
     # notes sec. 4 frequency table (E = 190 GPa, rho = 7900 kg/m^3, omega = 1.1e-3)
-    [(100e3, 0.3855, 27.7, 44.6), (20e3, 0.0771, 61.9, 222.9), (3e3, 0.0116, 159.8, 1486.0),
-     (250.0, 9.64e-4, 553.6, 17833.0)],
-)  # fmt: skip
+    [
+        (100e3, 0.3855, 27.7, 44.6),
+        (20e3, 0.0771, 61.9, 222.9),
+        (3e3, 0.0116, 159.8, 1486.0),
+        (250.0, 9.64e-4, 553.6, 17833.0),
+    ],
+)
 def test_nondimensional_groups(paper, L, nu, omega_c, Omega):
     g = nd_groups_at_length(paper, L)
     # the table is rounded to 3-4 significant figures: 5e-3 relative
@@ -37,11 +41,19 @@ def test_nondimensional_groups(paper, L, nu, omega_c, Omega):
 
 @pytest.mark.parametrize(
     "field, value",
-    [("m_s", 0.0), ("m_s", -1.0), ("L_initial", -5.0), ("youngs_modulus", 0.0),
-     ("tether_diameter", -1e-3), ("eccentricity", 1.0), ("eccentricity", -0.1),
-     ("orbit_rate", float("nan")), ("drag_coefficient", float("inf")),
-     ("L_final", 2e5)],
-)  # fmt: skip
+    [
+        ("m_s", 0.0),
+        ("m_s", -1.0),
+        ("L_initial", -5.0),
+        ("youngs_modulus", 0.0),
+        ("tether_diameter", -1e-3),
+        ("eccentricity", 1.0),
+        ("eccentricity", -0.1),
+        ("orbit_rate", float("nan")),
+        ("drag_coefficient", float("inf")),
+        ("L_final", 2e5),
+    ],
+)
 def test_invalid_values_name_the_field(field, value):
     with pytest.raises(ValueError, match=field):
         tj.Params(**{field: value})

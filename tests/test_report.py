@@ -29,8 +29,12 @@ def _same(expected: str, actual: str, rel=5e-3):
 @pytest.fixture(scope="module")
 def summaries(fig2_result, fig3_result, fig4_result, eq18_result):
     out = {}
-    for name, r in (("fig2", fig2_result), ("fig3", fig3_result), ("fig4", fig4_result),
-                    ("fig2-eq18", eq18_result)):  # fmt: skip
+    for name, r in (
+        ("fig2", fig2_result),
+        ("fig3", fig3_result),
+        ("fig4", fig4_result),
+        ("fig2-eq18", eq18_result),
+    ):
         out[name] = tj.summary_to_json(r) | {"scenario": name}
     return out
 

@@ -16,8 +16,7 @@ CALLBACK = re.compile(r"callback", re.IGNORECASE)
 
 
 def test_cache_folder_from_the_environment(tmp_path):
-    assert _runtime.cache_dir_from_env({"HOME": "/home/u"}) == Path(
-        "/home/u/.cache/tether_jax/jax")
+    assert _runtime.cache_dir_from_env({"HOME": "/home/u"}) == Path("/home/u/.cache/tether_jax/jax")
     assert _runtime.cache_dir_from_env({"XDG_CACHE_HOME": "/c"}) == Path("/c/tether_jax/jax")
     env = {_runtime.CACHE_ENV: str(tmp_path / "x")}
     assert _runtime.cache_dir_from_env(env) == tmp_path / "x"
@@ -43,8 +42,9 @@ def test_compiled_solves_carry_no_host_callbacks(name, longitudinal):
     if os.environ.get("EQX_ON_ERROR", "nan") != "nan":
         pytest.skip("EQX_ON_ERROR set by the user: equinox's checks are callbacks then")
     options = tj.ModelOptions(longitudinal=longitudinal)
-    args = _float_leaves_as_arrays(tj.paper_params(), tj.get_scenario(name, options=options),
-                                   SolverConfig())
+    args = _float_leaves_as_arrays(
+        tj.paper_params(), tj.get_scenario(name, options=options), SolverConfig()
+    )
     single = eqx.filter_jit(solve).lower(*args).as_text()
     assert not CALLBACK.findall(single)
     batch = tj.stack([args[0], args[0]])

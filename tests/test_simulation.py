@@ -41,8 +41,12 @@ def test_vmap_batch_equals_python_loop(short_params):
     for i, m in enumerate(masses):
         one = tj.simulate(tj.paper_params(L_final=20e3, m_s=m), sc, **SHORT)
         assert int(batch.status[i]) == int(one.status)
-        for key, rel in (("impulse_total_Ns", 2e-4), ("retrieval_time_s", 1e-8),
-                         ("max_abs_gamma_rad", 2e-4), ("min_tension_N", 1e-2)):  # fmt: skip
+        for key, rel in (
+            ("impulse_total_Ns", 2e-4),
+            ("retrieval_time_s", 1e-8),
+            ("max_abs_gamma_rad", 2e-4),
+            ("min_tension_N", 1e-2),
+        ):
             # vmap compiles different fused kernels, so rounding differs at 1e-16 and the
             # adaptive step sequences drift apart: agreement is to the solver tolerance
             # (2e-4), and for the minimum tension (an extremum sampled at 4 points per
@@ -55,8 +59,9 @@ def test_vmap_batch_equals_python_loop(short_params):
 def test_failure_is_per_member_status(short_params):
     # max_steps too small: every member reports SOLVER_FAILURE, nothing raises
     sc = tj.get_scenario("fig2")
-    r = tj.simulate_batch(_masses([150.0, 170.0]), sc, rtol=1e-6, atol=1e-8, n_save=11,
-                          max_steps=50)  # fmt: skip
+    r = tj.simulate_batch(
+        _masses([150.0, 170.0]), sc, rtol=1e-6, atol=1e-8, n_save=11, max_steps=50
+    )
     assert np.all(np.asarray(r.status) == tj.Status.SOLVER_FAILURE)
 
 
@@ -68,8 +73,14 @@ def test_slack_event_stops_the_run():
     gains = Gains(z, z, z, z, z, z, z, K_c=0.0, L_T=0.0)
     sc = tj.get_scenario("fig2")
     q0 = jnp.asarray(sc.q0).at[6].set(1e-5).at[7].set(0.0)
-    slack_sc = tj.Scenario(name="slack", q0=q0, qd0=sc.qd0, schedule=sc.schedule,
-                           control=Control(gains=gains, L_on=0.0), options=sc.options)  # fmt: skip
+    slack_sc = tj.Scenario(
+        name="slack",
+        q0=q0,
+        qd0=sc.qd0,
+        schedule=sc.schedule,
+        control=Control(gains=gains, L_on=0.0),
+        options=sc.options,
+    )
     r = tj.simulate(p, slack_sc, **SHORT)
     assert int(r.status) == tj.Status.SLACK
     L_slack = float(r.summary["slack_length_m"])
@@ -105,8 +116,9 @@ def test_unknown_solver_option_is_rejected(short_params):
         tj.simulate(short_params, tj.get_scenario("fig2"), rtoll=1e-3)
 
 
-@pytest.mark.parametrize("bad", [dict(rtol=-1.0), dict(atol=0.0), dict(max_steps=0),
-                                 dict(n_save=1)])  # fmt: skip
+@pytest.mark.parametrize(
+    "bad", [dict(rtol=-1.0), dict(atol=0.0), dict(max_steps=0), dict(n_save=1)]
+)
 def test_bad_solver_config(bad):
     with pytest.raises(ValueError):
         tj.SolverConfig(**bad)
@@ -115,12 +127,14 @@ def test_bad_solver_config(bad):
 def test_bad_scenario_inputs():
     sc = tj.get_scenario("fig2")
     with pytest.raises(ValueError, match="q0"):
-        tj.Scenario(name="x", q0=np.zeros(7), qd0=np.zeros(8), schedule=sc.schedule,
-                    control=sc.control)  # fmt: skip
+        tj.Scenario(
+            name="x", q0=np.zeros(7), qd0=np.zeros(8), schedule=sc.schedule, control=sc.control
+        )
     # concrete jax arrays are validated too (they are not tracers)
     with pytest.raises(ValueError, match="qd0"):
-        tj.Scenario(name="x", q0=sc.q0, qd0=jnp.full(8, jnp.nan), schedule=sc.schedule,
-                    control=sc.control)  # fmt: skip
+        tj.Scenario(
+            name="x", q0=sc.q0, qd0=jnp.full(8, jnp.nan), schedule=sc.schedule, control=sc.control
+        )
     with pytest.raises(ValueError, match="rtol"):
         tj.SolverConfig(rtol=jnp.asarray(-1.0))
     with pytest.raises(ValueError, match="unknown scenario"):
@@ -188,8 +202,7 @@ def test_max_steps_counts_whole_segments(to_30km):
 
 
 def test_progress_off_a_terminal_is_a_few_plain_lines(to_30km, capsys):
-    tj.simulate(to_30km, tj.get_scenario("fig2"), segment_steps=150, progress=True,
-                **SEGMENT_RUN)
+    tj.simulate(to_30km, tj.get_scenario("fig2"), segment_steps=150, progress=True, **SEGMENT_RUN)
     lines = capsys.readouterr().err.strip().splitlines()
     assert 2 <= len(lines) <= 4, lines  # 25/50/75 % as reached, then the end
     assert all(line.startswith("fig2: ") for line in lines)
@@ -233,10 +246,14 @@ def test_invalid_inputs_inside_compiled_code_are_a_status_without_steps(to_30km)
     ecc = jnp.asarray([0.0, 0.0, 0.0])
     base = tj.stack([to_30km] * 3)
     batch = eqx.tree_at(lambda p: (p.m_s, p.eccentricity), base, (m, ecc))
-    status, summary, _, _, stats = eqx.filter_jit(
-        eqx.filter_vmap(solve, in_axes=(0, None, None)))(batch, sc, cfg)  # fmt: skip
-    assert [int(s) for s in status] == [tj.Status.REACHED_FINAL_LENGTH,
-                                        tj.Status.INVALID_INPUT, tj.Status.INVALID_INPUT]
+    status, summary, _, _, stats = eqx.filter_jit(eqx.filter_vmap(solve, in_axes=(0, None, None)))(
+        batch, sc, cfg
+    )
+    assert [int(s) for s in status] == [
+        tj.Status.REACHED_FINAL_LENGTH,
+        tj.Status.INVALID_INPUT,
+        tj.Status.INVALID_INPUT,
+    ]
     assert [int(n) for n in stats["num_steps"]][1:] == [0, 0]
     assert np.isfinite(float(summary["impulse_total_Ns"][0]))
 

@@ -60,10 +60,17 @@ def _modal_energy_decay(kelvin_voigt: bool, tau=0.5, L=100e3, n_rad=2.0):
     y0 = system.initial_state(q_eq.at[6:8].add(1e-6 * jnp.asarray(phi)))
     ts = jnp.linspace(0.0, n_rad, 801)
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(system.vector_field), diffrax.Dopri8(), 0.0, n_rad, 1e-3, y0, args=sys_,
+        diffrax.ODETerm(system.vector_field),
+        diffrax.Dopri8(),
+        0.0,
+        n_rad,
+        1e-3,
+        y0,
+        args=sys_,
         saveat=diffrax.SaveAt(ts=ts),
-        stepsize_controller=diffrax.PIDController(rtol=1e-10, atol=1e-14), max_steps=100_000,
-    )  # fmt: skip
+        stepsize_controller=diffrax.PIDController(rtol=1e-10, atol=1e-14),
+        max_steps=100_000,
+    )
     dc = np.asarray(sol.ys[:, 6:8]) - np.asarray(q_eq[6:8])
     dcd = np.asarray(sol.ys[:, 14:16])
     E = 0.5 * np.einsum("ni,ij,nj->n", dcd, M, dcd) + 0.5 * np.einsum("ni,ij,nj->n", dc, K, dc)
@@ -127,8 +134,11 @@ def test_fast_mode_matches_the_linearized_eigenvalue(L, controlled):
     ev = np.linalg.eigvals(np.asarray(lin.A))
     lam = ev[np.argmax(ev.imag)]
     omega, s, m, d = fast_mode.fast_mode(_ctx(L, -0.36), 0.0)
-    ctrl = (1.0 * np.sqrt(float(linear.circular_groups(P, L).omega_c2)) * s**2 / m
-            if controlled else 0.0)  # fmt: skip
+    ctrl = (
+        1.0 * np.sqrt(float(linear.circular_groups(P, L).omega_c2)) * s**2 / m
+        if controlled
+        else 0.0
+    )
     assert float(omega) == pytest.approx(lam.imag, rel=5e-4)  # damped: omega_d < omega
     assert -0.5 * float(d / m + ctrl) == pytest.approx(lam.real, abs=0.01)
 
@@ -160,10 +170,10 @@ def test_quasi_static_fig4_matches_full(fig4_qs, fig4_result):
     assert int(fig4_qs.status) == tj.Status.REACHED_FINAL_LENGTH
     for k in ("impulse_total_Ns", "impulse_alpha_Ns", "impulse_gamma_Ns", "impulse_c_Ns"):
         assert float(qs[k]) == pytest.approx(float(full[k]), rel=0.01), k
-    assert float(qs["retrieval_time_s"]) == pytest.approx(float(full["retrieval_time_s"]),
-                                                          rel=1e-3)  # fmt: skip
+    assert float(qs["retrieval_time_s"]) == pytest.approx(float(full["retrieval_time_s"]), rel=1e-3)
     assert float(qs["min_tension_below_3km_N"]) == pytest.approx(
-        float(full["min_tension_below_3km_N"]), rel=0.05)  # fmt: skip
+        float(full["min_tension_below_3km_N"]), rel=0.05
+    )
     assert int(fig4_qs.stats["num_steps"]) < 0.5 * int(fig4_result.stats["num_steps"])
 
 
@@ -180,9 +190,11 @@ def test_quasi_static_fig2_matches_full_at_a_tenth_of_the_steps(fig2_result):
     mean = float(full["mean_tension_below_3km_N"])
     assert float(s["mean_tension_below_3km_N"]) == pytest.approx(mean, rel=0.005)
     assert abs(float(s["min_tension_below_3km_N"]) - float(full["min_tension_below_3km_N"])) < (
-        0.05 * mean)  # fmt: skip
+        0.05 * mean
+    )
     assert abs(float(s["max_tension_below_3km_N"]) - float(full["max_tension_below_3km_N"])) < (
-        0.05 * mean)  # fmt: skip
+        0.05 * mean
+    )
     assert int(qs.stats["num_steps"]) < 0.1 * int(fig2_result.stats["num_steps"])
     assert 5e3 < float(s["handover_length_m"]) < 20e3
     h = qs.history
@@ -211,9 +223,11 @@ def test_quasi_static_batch_equals_single_runs(fig4_qs):
     assert np.all(np.asarray(batch.status) == tj.Status.REACHED_FINAL_LENGTH)
     rtol = {"impulse_total_Ns": 2e-5, "min_tension_N": 2e-4, "retrieval_time_s": 2e-5}
     for k, tol in rtol.items():
-        np.testing.assert_allclose(float(batch.summary[k][0]), float(fig4_qs.summary[k]),
-                                   rtol=tol, err_msg=k)  # fmt: skip
-        np.testing.assert_allclose(float(batch.summary[k][1]), float(single.summary[k]),
-                                   rtol=tol, err_msg=k)  # fmt: skip
+        np.testing.assert_allclose(
+            float(batch.summary[k][0]), float(fig4_qs.summary[k]), rtol=tol, err_msg=k
+        )
+        np.testing.assert_allclose(
+            float(batch.summary[k][1]), float(single.summary[k]), rtol=tol, err_msg=k
+        )
     a, b = (float(batch.summary["impulse_total_Ns"][i]) for i in (0, 1))
     assert abs(a - b) / a > 1e-3  # the members really differ

@@ -86,9 +86,12 @@ def assert_columns_equal(a: dict, b: dict, rows=None):
 
 
 def table_columns(table) -> dict:
-    return {n: np.asarray(table.column(n).to_pylist(), dtype=object)
-            if table.schema.field(n).type == "string" else table.column(n).to_numpy()
-            for n in table.column_names}  # fmt: skip
+    return {
+        n: np.asarray(table.column(n).to_pylist(), dtype=object)
+        if table.schema.field(n).type == "string"
+        else table.column(n).to_numpy()
+        for n in table.column_names
+    }
 
 
 def snapshot(folder: Path) -> dict:
@@ -139,11 +142,13 @@ def two_devices(spec, tmp_path_factory):
     kills with SIGKILL after the first commit.  Started early (it overlaps the parent's
     compiles); calling the fixture's value waits for it: (completed process, folder)."""
     out = tmp_path_factory.mktemp("two_devices")
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
-           "JAX_PLATFORMS": "cpu"}  # fmt: skip
+    env = {
+        **os.environ,
+        "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
+        "JAX_PLATFORMS": "cpu",
+    }
     cmd = [sys.executable, "-c", TWO_DEVICE_SCRIPT, json.dumps(spec.to_dict()), str(out)]
-    p = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         text=True)  # fmt: skip
+    p = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     done = {}
 
     def wait():
@@ -174,7 +179,10 @@ def test_toml_spec_equals_python_object(spec, tmp_path):
     f = tmp_path / "short.toml"
     f.write_text(SHORT_TOML)
     py = SweepSpec(
-        scenario="fig4", samples=7, seed=7, chunk=4,
+        scenario="fig4",
+        samples=7,
+        seed=7,
+        chunk=4,
         set={"params.L_final": 15e3},
         solver=SolverSpec(max_steps=5000, n_save=11),
         dispersions={
@@ -185,7 +193,7 @@ def test_toml_spec_equals_python_object(spec, tmp_path):
             "params.drag_coefficient": TruncNormal(mean=2.2, std=0.2, low=1.9, high=2.5),
             "gains.K_c": Grid(values=[4, 5, 6]),
         },
-    )  # fmt: skip
+    )
     loaded = sweep.load_spec(f)
     assert loaded.to_dict() == py.to_dict() == spec.to_dict()
     assert loaded.spec_hash == py.spec_hash
@@ -207,27 +215,55 @@ def test_example_specs_load_and_sample():
 
 
 BAD_SPECS = [
-    (dict(dispersions={"params.mass": {"dist": "normal", "mean": 1.0, "std": 1.0}}),
-     "unknown field 'params.mass'"),
-    (dict(dispersions={"q0.theta": {"dist": "normal", "std": 1.0, "mode": "offset"}}),
-     "q0 entries are q0.alpha"),
-    (dict(dispersions={"gains.K_A9.const": {"dist": "normal", "mean": 1.0, "std": 1.0}}),
-     "has no field 'K_A9'"),
-    (dict(dispersions={"gains.K_A1.cos2_gamma": {"dist": "grid", "values": [0.0]}}),
-     "structural (static)"),
-    (dict(dispersions={"params.m_s": {"dist": "normal", "mean": 170.0, "std": -1.0}}),
-     "std must be >= 0"),
-    (dict(dispersions={"params.m_s": {"dist": "uniform", "low": 190.0, "high": 150.0}}),
-     "low must be < high"),
-    (dict(dispersions={"params.m_s": {"dist": "truncnormal", "mean": 170.0, "std": 5.0,
-                                      "low": 180.0, "high": 160.0}}), "low must be < high"),
+    (
+        dict(dispersions={"params.mass": {"dist": "normal", "mean": 1.0, "std": 1.0}}),
+        "unknown field 'params.mass'",
+    ),
+    (
+        dict(dispersions={"q0.theta": {"dist": "normal", "std": 1.0, "mode": "offset"}}),
+        "q0 entries are q0.alpha",
+    ),
+    (
+        dict(dispersions={"gains.K_A9.const": {"dist": "normal", "mean": 1.0, "std": 1.0}}),
+        "has no field 'K_A9'",
+    ),
+    (
+        dict(dispersions={"gains.K_A1.cos2_gamma": {"dist": "grid", "values": [0.0]}}),
+        "structural (static)",
+    ),
+    (
+        dict(dispersions={"params.m_s": {"dist": "normal", "mean": 170.0, "std": -1.0}}),
+        "std must be >= 0",
+    ),
+    (
+        dict(dispersions={"params.m_s": {"dist": "uniform", "low": 190.0, "high": 150.0}}),
+        "low must be < high",
+    ),
+    (
+        dict(
+            dispersions={
+                "params.m_s": {
+                    "dist": "truncnormal",
+                    "mean": 170.0,
+                    "std": 5.0,
+                    "low": 180.0,
+                    "high": 160.0,
+                }
+            }
+        ),
+        "low must be < high",
+    ),
     (dict(dispersions={"params.m_s": {"dist": "normal", "std": 5.0}}), "missing 'mean'"),
-    (dict(dispersions={"params.m_s": {"dist": "normal", "mean": 1.0, "stdev": 5.0}}),
-     "unknown key(s) 'stdev'"),
+    (
+        dict(dispersions={"params.m_s": {"dist": "normal", "mean": 1.0, "stdev": 5.0}}),
+        "unknown key(s) 'stdev'",
+    ),
     (dict(dispersions={"params.m_s": {"dist": "poisson", "lam": 1.0}}), "dist must be one of"),
     (dict(dispersions={"params.m_s": {"dist": "grid", "values": []}}), "must not be empty"),
-    (dict(dispersions={"params.m_s": {"dist": "lognormal", "median": -1.0, "sigma": 0.1}}),
-     "median must be > 0"),
+    (
+        dict(dispersions={"params.m_s": {"dist": "lognormal", "median": -1.0, "sigma": 0.1}}),
+        "median must be > 0",
+    ),
     (dict(samples=0), "'samples' must be >= 1"),
     (dict(samples=-5), "'samples' must be >= 1"),
     (dict(samples=2.5), "'samples' must be an integer"),
@@ -239,17 +275,31 @@ BAD_SPECS = [
     (dict(solver={"name": "rk4"}), "name must be one of"),
     (dict(solver={"rtol": -1e-6}), "rtol must be > 0"),
     # a dispersion whose whole range is invalid (every sample would be invalid_input)
-    (dict(dispersions={"params.eccentricity": {"dist": "uniform", "low": 1.0, "high": 2.0}}),
-     "dispersions.'params.eccentricity': every value of its range is invalid"),
-    (dict(dispersions={"params.m_s": {"dist": "grid", "values": [-1.0, 0.0]}}),
-     "dispersions.'params.m_s': every value of its range is invalid"),
-    (dict(dispersions={"params.m_s": {"dist": "normal", "mean": -1.0, "std": 0.1,
-                                      "mode": "scale"}}),
-     "dispersions.'params.m_s': every value of its range is invalid"),
-    (dict(dispersions={"params.L_final": {"dist": "uniform", "low": 200e3, "high": 300e3,
-                                          "mode": "offset"}}),
-     "dispersions.'params.L_final': every value of its range is invalid"),
-]  # fmt: skip
+    (
+        dict(dispersions={"params.eccentricity": {"dist": "uniform", "low": 1.0, "high": 2.0}}),
+        "dispersions.'params.eccentricity': every value of its range is invalid",
+    ),
+    (
+        dict(dispersions={"params.m_s": {"dist": "grid", "values": [-1.0, 0.0]}}),
+        "dispersions.'params.m_s': every value of its range is invalid",
+    ),
+    (
+        dict(
+            dispersions={
+                "params.m_s": {"dist": "normal", "mean": -1.0, "std": 0.1, "mode": "scale"}
+            }
+        ),
+        "dispersions.'params.m_s': every value of its range is invalid",
+    ),
+    (
+        dict(
+            dispersions={
+                "params.L_final": {"dist": "uniform", "low": 200e3, "high": 300e3, "mode": "offset"}
+            }
+        ),
+        "dispersions.'params.L_final': every value of its range is invalid",
+    ),
+]
 
 
 @pytest.mark.parametrize("changes, needle", BAD_SPECS)
@@ -259,8 +309,11 @@ def test_bad_spec_is_rejected_before_any_compute(changes, needle, tmp_path, monk
 
     monkeypatch.setattr(sweep, "run_chunk", no_compute)
     with pytest.raises(SweepSpecError) as e:
-        sweep.run_sweep(SweepSpec.from_dict(short_dict(**changes), source="bad.toml"),
-                        tmp_path / "out", progress=False)  # fmt: skip
+        sweep.run_sweep(
+            SweepSpec.from_dict(short_dict(**changes), source="bad.toml"),
+            tmp_path / "out",
+            progress=False,
+        )
     assert needle in str(e.value) and str(e.value).startswith("bad.toml: ")
     assert not (tmp_path / "out").exists()
 
@@ -307,8 +360,9 @@ def test_output_path_holding_something_else_is_rejected_untouched(spec, referenc
     other = SweepSpec.from_dict(short_dict(seed=8))
     with pytest.raises(StoreError, match="holds a different sweep .*seed"):
         sweep.run_sweep(other, out, progress=False)
-    moved = SweepSpec.from_dict(short_dict(dispersions={
-        "q0.alpha": {"dist": "normal", "std": 0.01, "mode": "offset"}}))  # fmt: skip
+    moved = SweepSpec.from_dict(
+        short_dict(dispersions={"q0.alpha": {"dist": "normal", "std": 0.01, "mode": "offset"}})
+    )
     with pytest.raises(StoreError, match="dispersions"):
         sweep.run_sweep(moved, out, progress=False)
     assert snapshot(out) == before
@@ -341,7 +395,7 @@ def golden_spec(**extra):
         "params.youngs_modulus": LogNormal(median=190e9, sigma=0.05),
         "params.drag_coefficient": TruncNormal(mean=2.2, std=0.2, low=2.0, high=2.3),
     }
-    return SweepSpec(**GOLDEN_SPEC, dispersions={**d, **extra})  # fmt: skip
+    return SweepSpec(**GOLDEN_SPEC, dispersions={**d, **extra})
 
 
 def test_samples_depend_only_on_seed_index_and_field():
@@ -355,26 +409,33 @@ def test_samples_depend_only_on_seed_index_and_field():
         parts = [sweep.draw(s, c) for c in chunking]
         order = np.concatenate(chunking)
         for k in whole:
-            np.testing.assert_array_equal(np.concatenate([p[k] for p in parts]),
-                                          whole[k][order])  # fmt: skip
+            np.testing.assert_array_equal(np.concatenate([p[k] for p in parts]), whole[k][order])
     # adding a field leaves the other fields' draws unchanged
     more = sweep.draw(golden_spec(**{"q0.alpha": Normal(std=0.1, mode="offset")}), idx)
     for k in whole:
         np.testing.assert_array_equal(more[k], whole[k])
-    assert not np.array_equal(sweep.draw(SweepSpec(**{**GOLDEN_SPEC, "seed": 1},
-                                                   dispersions=s.dispersions), idx)["params.m_s"],
-                              whole["params.m_s"])  # fmt: skip
+    assert not np.array_equal(
+        sweep.draw(SweepSpec(**{**GOLDEN_SPEC, "seed": 1}, dispersions=s.dispersions), idx)[
+            "params.m_s"
+        ],
+        whole["params.m_s"],
+    )
 
 
 def test_distributions_have_their_laws():
     n = 4000
-    s = SweepSpec(scenario="fig2", samples=n, seed=3, dispersions={
-        "params.m_s": Normal(mean=170.0, std=10.0),
-        "params.projected_area": Uniform(low=0.5, high=1.5),
-        "params.youngs_modulus": LogNormal(median=190e9, sigma=0.1),
-        "params.drag_coefficient": TruncNormal(mean=2.2, std=0.5, low=2.0, high=2.6),
-        "params.thrust_limit": TruncNormal(mean=0.0, std=1.0, low=3.0, high=4.0),  # far tail
-    })  # fmt: skip
+    s = SweepSpec(
+        scenario="fig2",
+        samples=n,
+        seed=3,
+        dispersions={
+            "params.m_s": Normal(mean=170.0, std=10.0),
+            "params.projected_area": Uniform(low=0.5, high=1.5),
+            "params.youngs_modulus": LogNormal(median=190e9, sigma=0.1),
+            "params.drag_coefficient": TruncNormal(mean=2.2, std=0.5, low=2.0, high=2.6),
+            "params.thrust_limit": TruncNormal(mean=0.0, std=1.0, low=3.0, high=4.0),  # far tail
+        },
+    )
     d = sweep.draw(s, np.arange(n))
     m = d["params.m_s"]
     assert abs(m.mean() - 170) < 4 * 10 / np.sqrt(n) and abs(m.std() - 10) < 0.5
@@ -390,11 +451,16 @@ def test_distributions_have_their_laws():
 
 
 def test_grid_is_a_cartesian_product_in_spec_order():
-    s = SweepSpec(scenario="fig4", samples=12, seed=0, dispersions={
-        "params.m_s": Grid(values=[150.0, 170.0]),
-        "gains.K_c": Grid(low=4.0, high=6.0, num=3),
-        "q0.alpha": Normal(std=0.01, mode="offset"),
-    })  # fmt: skip
+    s = SweepSpec(
+        scenario="fig4",
+        samples=12,
+        seed=0,
+        dispersions={
+            "params.m_s": Grid(values=[150.0, 170.0]),
+            "gains.K_c": Grid(low=4.0, high=6.0, num=3),
+            "q0.alpha": Normal(std=0.01, mode="offset"),
+        },
+    )
     assert sweep.grid_size(s) == 6
     d = sweep.draw(s, np.arange(12))
     assert d["params.m_s"].tolist() == [150.0] * 3 + [170.0] * 3 + [150.0] * 3 + [170.0] * 3
@@ -413,14 +479,23 @@ def test_modes_and_field_application(spec):
     assert float(params.L_final) == 15e3  # set
     np.testing.assert_array_equal(np.asarray(scenario.q0[2:]), np.asarray(preset.q0[2:]))
     # the same Params built by hand through the public API, leaf by leaf
-    hand = tj.paper_params(L_final=15e3, m_s=x["params.m_s"][0],
-                           youngs_modulus=x["params.youngs_modulus"][0],
-                           drag_coefficient=x["params.drag_coefficient"][0])  # fmt: skip
+    hand = tj.paper_params(
+        L_final=15e3,
+        m_s=x["params.m_s"][0],
+        youngs_modulus=x["params.youngs_modulus"][0],
+        drag_coefficient=x["params.drag_coefficient"][0],
+    )
     for f in hand.__dataclass_fields__:
         assert float(getattr(params, f)) == float(getattr(hand, f)), f
-    scaled = SweepSpec(scenario="fig4", samples=1, seed=0, dispersions={
-        "gains.K_A1.per_inv_eta": Grid(values=[1.5], mode="scale"),
-        "schedule.law.K_B1": Grid(values=[100.0], mode="offset")})  # fmt: skip
+    scaled = SweepSpec(
+        scenario="fig4",
+        samples=1,
+        seed=0,
+        dispersions={
+            "gains.K_A1.per_inv_eta": Grid(values=[1.5], mode="scale"),
+            "schedule.law.K_B1": Grid(values=[100.0], mode="offset"),
+        },
+    )
     _, sc = sweep.sample_inputs(scaled, 0)
     assert float(sc.control.gains.K_A1.per_inv_eta) == 15.0
     assert float(sc.control.gains.K_B1.per_inv_eta) == 10.0  # the same law, its own leaf
@@ -437,10 +512,19 @@ def test_reference_sweep_outcomes(reference, spec):
     assert np.all(cols["num_steps"] > 1000) and np.all(cols["num_steps"] < 5000)
     for k, v in sweep.sample_values(spec, range(7)).items():
         np.testing.assert_array_equal(cols[k], v)  # the inputs drawn are stored as used
-    for k in ("retrieval_time_s", "impulse_alpha_Ns", "impulse_gamma_Ns", "impulse_c_Ns",
-              "impulse_total_Ns", "min_tension_N", "min_tension_length_m",
-              "max_abs_alpha_minus_pi_rad", "max_abs_gamma_rad", "max_A_amplitude",
-              "max_B_amplitude"):  # fmt: skip
+    for k in (
+        "retrieval_time_s",
+        "impulse_alpha_Ns",
+        "impulse_gamma_Ns",
+        "impulse_c_Ns",
+        "impulse_total_Ns",
+        "min_tension_N",
+        "min_tension_length_m",
+        "max_abs_alpha_minus_pi_rad",
+        "max_abs_gamma_rad",
+        "max_A_amplitude",
+        "max_B_amplitude",
+    ):
         assert np.all(np.isfinite(cols[k])), k
     np.testing.assert_allclose(
         cols["impulse_total_Ns"],
@@ -479,8 +563,12 @@ def test_batched_matches_unbatched_simulate(spec, reference):
         params, scenario = sweep.sample_inputs(spec, i)
         one = tj.simulate(params, scenario, config=spec.solver.config())
         assert int(one.status) == ref["status"][i]
-        for key, rel in (("impulse_total_Ns", 2e-4), ("retrieval_time_s", 2e-4),
-                         ("max_abs_gamma_rad", 2e-4), ("min_tension_N", 1e-2)):  # fmt: skip
+        for key, rel in (
+            ("impulse_total_Ns", 2e-4),
+            ("retrieval_time_s", 2e-4),
+            ("max_abs_gamma_rad", 2e-4),
+            ("min_tension_N", 1e-2),
+        ):
             assert float(one.summary[key]) == pytest.approx(ref[key][i], rel=rel), key
 
 
@@ -488,15 +576,20 @@ def test_failed_and_invalid_samples_do_not_spoil_their_chunk(spec):
     grid = {"params.L_final": {"dist": "grid", "values": [15e3, -5.0, 16e3, 1e3]}}
     mixed = SweepSpec.from_dict(short_dict(samples=4, dispersions=grid))
     cols = sweep.run_chunk(mixed, [0, 1, 2, 3])  # one chunk of 4
-    assert cols["status"].tolist() == [SampleStatus.REACHED_FINAL_LENGTH,
-                                       SampleStatus.INVALID_INPUT,
-                                       SampleStatus.REACHED_FINAL_LENGTH,
-                                       SampleStatus.SOLVER_FAILURE]  # fmt: skip
+    assert cols["status"].tolist() == [
+        SampleStatus.REACHED_FINAL_LENGTH,
+        SampleStatus.INVALID_INPUT,
+        SampleStatus.REACHED_FINAL_LENGTH,
+        SampleStatus.SOLVER_FAILURE,
+    ]
     assert "Params.L_final must be > 0" in cols["error"][1]
     assert cols["error"][0] is None and cols["num_steps"][3] == 5000  # ran out of steps
     assert np.isnan(cols["impulse_total_Ns"][1]) and cols["num_steps"][1] == 0
-    clean = SweepSpec.from_dict(short_dict(samples=2, dispersions={
-        "params.L_final": {"dist": "grid", "values": [15e3, 16e3]}}))  # fmt: skip
+    clean = SweepSpec.from_dict(
+        short_dict(
+            samples=2, dispersions={"params.L_final": {"dist": "grid", "values": [15e3, 16e3]}}
+        )
+    )
     alone = sweep.run_chunk(clean, [0, 1])  # padded to 4 with copies of sample 0
     for k in alone:
         if k != "sample":
@@ -508,10 +601,16 @@ def test_failed_and_invalid_samples_do_not_spoil_their_chunk(spec):
 
 def fake_columns(samples):
     s = np.asarray(samples, dtype=np.int64)
-    return {"sample": s, "q0.alpha": s * 0.5, "status": np.zeros(len(s), np.int32),
-            "status_name": np.array(["reached_final_length"] * len(s), dtype=object),
-            "slack": np.zeros(len(s), bool), "error": np.array([None] * len(s), dtype=object),
-            "impulse_total_Ns": s * 2.0, "num_steps": s + 100}  # fmt: skip
+    return {
+        "sample": s,
+        "q0.alpha": s * 0.5,
+        "status": np.zeros(len(s), np.int32),
+        "status_name": np.array(["reached_final_length"] * len(s), dtype=object),
+        "slack": np.zeros(len(s), bool),
+        "error": np.array([None] * len(s), dtype=object),
+        "impulse_total_Ns": s * 2.0,
+        "num_steps": s + 100,
+    }
 
 
 def test_store_crash_points_never_lose_or_duplicate(spec, tmp_path, monkeypatch):
@@ -539,8 +638,9 @@ def test_store_crash_points_never_lose_or_duplicate(spec, tmp_path, monkeypatch)
     # killed between the part's rename and the manifest's
     with SweepStore.create_or_resume(out, spec) as st:
         assert not any(p.name.startswith(".tmp-") for p in out.iterdir())  # cleaned
-        monkeypatch.setattr(sweep_store, "_write_atomic",
-                            lambda *a: (_ for _ in ()).throw(KeyboardInterrupt))  # fmt: skip
+        monkeypatch.setattr(
+            sweep_store, "_write_atomic", lambda *a: (_ for _ in ()).throw(KeyboardInterrupt)
+        )
         with pytest.raises(KeyboardInterrupt):
             st.commit(fake_columns([2, 3]), spec)
         monkeypatch.undo()
@@ -769,8 +869,15 @@ def test_cli_sweep_then_report(tmp_path, capsys):
     assert "P(slack) = 0" in capsys.readouterr().out
     rep = out / "_report"
     md = (rep / "report.md").read_text()
-    for needle in ("P(slack)", "Quantiles", "total impulse", "Highest total impulse",
-                   "params.m_s", "![", "map.png"):  # fmt: skip
+    for needle in (
+        "P(slack)",
+        "Quantiles",
+        "total impulse",
+        "Highest total impulse",
+        "params.m_s",
+        "![",
+        "map.png",
+    ):
         assert needle in md
     assert "Warning" not in md
     for png in ("histograms.png", "impulse_vs_min_tension.png", "map.png"):
@@ -842,13 +949,17 @@ def test_report_statistics_on_known_outcomes():
     names = np.array([SampleStatus(s).name.lower() for s in status], dtype=object)
     nan = np.nan
     cols = {
-        "sample": np.arange(8), "x": np.linspace(0, 1, 8), "status": status,
-        "status_name": names, "error": np.array([None] * 5 + ["bad"] + [None] * 2),
+        "sample": np.arange(8),
+        "x": np.linspace(0, 1, 8),
+        "status": status,
+        "status_name": names,
+        "error": np.array([None] * 5 + ["bad"] + [None] * 2),
         "impulse_total_Ns": np.array([10.0, 40.0, 5.0, 20.0, nan, nan, 6.0, 30.0]),
         "min_tension_N": np.array([1.0, 0.5, -0.1, 2.0, nan, nan, -0.2, 0.7]),
         "slack_length_m": np.array([nan, nan, 6000.0, nan, nan, nan, 9000.0, nan]),
-        "retrieval_time_s": np.full(8, 3600.0), "min_tension_length_m": np.ones(8),
-    }  # fmt: skip
+        "retrieval_time_s": np.full(8, 3600.0),
+        "min_tension_length_m": np.ones(8),
+    }
     s = sweep_report.statistics(copy.deepcopy(cols), ["x"], worst=2)
     assert s["simulated"] == 7 and s["status_counts"]["slack"] == 2
     assert s["p_slack"] == pytest.approx(2 / 7)

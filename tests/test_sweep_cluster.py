@@ -104,15 +104,15 @@ def test_local_cluster_workers_are_pinned_single_device(started):
         assert len({c[0] for c in cpus.values()}) == 2
 
 
-def test_cluster_resumes_a_local_store_and_skips_committed_chunks(started, spec, reference,
-                                                                  tmp_path):  # fmt: skip
+def test_cluster_resumes_a_local_store_and_skips_committed_chunks(
+    started, spec, reference, tmp_path
+):
     client, local, _, _ = started
     out = tmp_path / "store"
     first = sweep.run_sweep(spec, out, samples=4, progress=False)  # chunk 0, here
     assert (first.computed, first.chunks) == (4, 1)
     seen = []
-    run = sweep_cluster.run_sweep_cluster(spec, out, client, progress=False,
-                                          on_chunk=seen.append)  # fmt: skip
+    run = sweep_cluster.run_sweep_cluster(spec, out, client, progress=False, on_chunk=seen.append)
     assert (run.done_before, run.computed, run.chunks) == (4, 3, 1)
     assert [s["samples"].tolist() for s in seen] == [[4, 5, 6]] and seen[0]["done"] == 7
     again = sweep_cluster.run_sweep_cluster(spec, out, client, progress=False)
@@ -122,8 +122,7 @@ def test_cluster_resumes_a_local_store_and_skips_committed_chunks(started, spec,
     assert parts_by_samples(out)["[[4, 7]]"] == parts_by_samples(local)["[[4, 7]]"]
 
 
-def test_cluster_ctrl_c_commits_chunks_in_flight_then_resume(started, spec, reference,
-                                                             tmp_path):  # fmt: skip
+def test_cluster_ctrl_c_commits_chunks_in_flight_then_resume(started, spec, reference, tmp_path):
     client = started[0]
     out = tmp_path / "store"
     big = short_dict(samples=16)  # 4 chunks: 2 in flight, 2 waiting; the same sweep
@@ -157,16 +156,39 @@ def spec_file(tmp_path) -> Path:
 def test_cli_cluster_address(started, reference, tmp_path, capsys):
     client = started[0]
     out = tmp_path / "cli"
-    rc = cli.main(["sweep", str(spec_file(tmp_path)), "--samples", "3", "--out", str(out),
-                   "--cluster", client.scheduler.address, "--json"])  # fmt: skip
+    rc = cli.main(
+        [
+            "sweep",
+            str(spec_file(tmp_path)),
+            "--samples",
+            "3",
+            "--out",
+            str(out),
+            "--cluster",
+            client.scheduler.address,
+            "--json",
+        ]
+    )
     assert rc == 0
     res = json.loads(capsys.readouterr().out)
     assert (res["computed"], res["chunk"], res["workers"]) == (3, 4, 2)
     assert res["cluster"] == client.scheduler.address
-    assert_columns_equal(table_columns(sweep_store.read_results(out)),
-                         {k: v[:3] for k, v in reference.items()})  # fmt: skip
-    rc = cli.main(["sweep", str(spec_file(tmp_path)), "--samples", "3", "--out", str(out),
-                   "--cluster", client.scheduler.address, "--no-progress"])  # fmt: skip
+    assert_columns_equal(
+        table_columns(sweep_store.read_results(out)), {k: v[:3] for k, v in reference.items()}
+    )
+    rc = cli.main(
+        [
+            "sweep",
+            str(spec_file(tmp_path)),
+            "--samples",
+            "3",
+            "--out",
+            str(out),
+            "--cluster",
+            client.scheduler.address,
+            "--no-progress",
+        ]
+    )
     text = capsys.readouterr().out
     assert rc == 0 and "3 already there, 0 computed" in text, text
     assert f"of 2 Dask worker(s) at {client.scheduler.address}" in text, text
@@ -183,8 +205,7 @@ def one_line_error(captured) -> str:
 
 def test_cli_cluster_errors(tmp_path, capsys, monkeypatch):
     f, out = spec_file(tmp_path), tmp_path / "never"
-    rc = cli.main(["sweep", str(f), "--out", str(out), "--cluster", "local",
-                   "--cpu-devices", "2"])  # fmt: skip
+    rc = cli.main(["sweep", str(f), "--out", str(out), "--cluster", "local", "--cpu-devices", "2"])
     assert rc == 2 and "--cpu-devices" in one_line_error(capsys)
     monkeypatch.setitem(sys.modules, "distributed", None)  # as if dask were not installed
     with pytest.raises(ClusterError, match=r"tether_jax\[cluster\]"):
@@ -212,8 +233,18 @@ def test_absurd_chunk_is_rejected_before_any_compute(spec, tmp_path, capsys, mon
         sweep.run_samples(spec, chunk=ABSURD)
     monkeypatch.setattr(sweep_cluster, "connect", None)  # no cluster may be started
     for extra in ([], ["--cluster", "local"]):
-        rc = cli.main(["sweep", str(spec_file(tmp_path)), "--chunk", str(ABSURD),
-                       "--out", str(out), "--no-progress", *extra])  # fmt: skip
+        rc = cli.main(
+            [
+                "sweep",
+                str(spec_file(tmp_path)),
+                "--chunk",
+                str(ABSURD),
+                "--out",
+                str(out),
+                "--no-progress",
+                *extra,
+            ]
+        )
         assert rc == 2
         err = one_line_error(capsys)
         assert f"chunk {ABSURD}" in err and "bytes per sample" in err and "may be used" in err
@@ -239,8 +270,11 @@ def test_memory_estimate_and_ordinary_chunks():
         assert need == chunk * sweep.estimate_sample_bytes(solver)
     avail = (10 * sweep.estimate_sample_bytes(small), "test memory")
     assert sweep.check_chunk_memory(5, small, available=avail) > 0  # 5 x <= 50 % of 10 x
-    with pytest.raises(ChunkMemoryError, match=r"chunk 6 .* \(50% of .* test memory\); "
-                                               r"use a chunk of at most 5$"):  # fmt: skip
+    with pytest.raises(
+        ChunkMemoryError,
+        match=r"chunk 6 .* \(50% of .* test memory\); "
+        r"use a chunk of at most 5$",
+    ):
         sweep.check_chunk_memory(6, small, available=avail)
 
 
@@ -248,8 +282,9 @@ def test_pure_helpers():
     assert sweep_cluster.cpu_share(range(8), 1, 2) == [4, 5, 6, 7]
     assert sweep_cluster.cpu_share([0, 1], 0, 2) == [0]
     assert sweep_cluster.cpu_share([0, 1], 2, 3) == [0]  # more workers than CPUs
-    env = sweep_cluster.worker_env({"XLA_FLAGS": "--xla_force_host_platform_device_count=4 "
-                                                 "--xla_dump_to=/tmp/x"})  # fmt: skip
+    env = sweep_cluster.worker_env(
+        {"XLA_FLAGS": "--xla_force_host_platform_device_count=4 --xla_dump_to=/tmp/x"}
+    )
     assert env["XLA_FLAGS"] == "--xla_dump_to=/tmp/x" and env["OMP_NUM_THREADS"] == "1"
     chunks = sweep_cluster.plan_chunks(np.array([0, 1, 2, 5, 6, 9, 10]), 3)
     assert [c.tolist() for c in chunks] == [[0, 1, 2], [5, 6, 9], [10]]
@@ -392,19 +427,30 @@ def test_killed_worker_costs_only_its_chunk(started, spec, reference, tmp_path):
     assert parts_by_samples(out) == parts_by_samples(started[1])
 
 
-def test_chunk_that_keeps_killing_workers_fails_the_sweep(started, spec, reference, tmp_path,
-                                                          capsys):  # fmt: skip
+def test_chunk_that_keeps_killing_workers_fails_the_sweep(
+    started, spec, reference, tmp_path, capsys
+):
     # with allowed-failures = 0 the first worker death of a chunk is final (KilledWorker):
     # the CLI reports it in one line (exit code 1); the committed chunks stay and resume
     client = started[0]
     log, marker, out = tmp_path / "executions.log", tmp_path / "killed", tmp_path / "store"
     set_failures = lambda n: client.run_on_scheduler(
-        lambda dask_scheduler: setattr(dask_scheduler, "allowed_failures", n))  # fmt: skip
+        lambda dask_scheduler: setattr(dask_scheduler, "allowed_failures", n)
+    )
     set_failures(0)
     client.register_plugin(kill_once_plugin(4, log, marker), name="test-kill-once")
     try:
-        rc = cli.main(["sweep", str(spec_file(tmp_path)), "--out", str(out), "--no-progress",
-                       "--cluster", client.scheduler.address])  # fmt: skip
+        rc = cli.main(
+            [
+                "sweep",
+                str(spec_file(tmp_path)),
+                "--out",
+                str(out),
+                "--no-progress",
+                "--cluster",
+                client.scheduler.address,
+            ]
+        )
     finally:
         client.unregister_worker_plugin("test-kill-once")
         set_failures(3)

@@ -43,8 +43,9 @@ OBJECTIVE = tu.Objective()
 
 def config(rtol):
     # tolerances as arrays: one compiled program for every tolerance
-    return tu.GradConfig(rtol=jnp.asarray(rtol), atol=jnp.asarray(rtol * 1e-2),
-                         max_steps=200_000, gate_width=100.0)  # fmt: skip
+    return tu.GradConfig(
+        rtol=jnp.asarray(rtol), atol=jnp.asarray(rtol * 1e-2), max_steps=200_000, gate_width=100.0
+    )
 
 
 def fig4_spec(**set_):
@@ -72,8 +73,9 @@ def _random_states(sc, n, seed=0):
     y0 = np.asarray(initial_state(sc.q0, sc.qd0))
     ys = np.tile(y0, (n, 1))
     ys[:, :8] += rng.normal(scale=[0.2, 0.05, 1e-4, 1e-4, 1e-4, 1e-4, 1e-3, 1e-4], size=(n, 8))
-    ys[:, 8:16] = rng.normal(scale=0.1, size=(n, 8)) * np.array([1, 1, 1e-2, 1e-2, 1e-2,
-                                                                 1e-2, 1e-3, 1e-3])
+    ys[:, 8:16] = rng.normal(scale=0.1, size=(n, 8)) * np.array(
+        [1, 1, 1e-2, 1e-2, 1e-2, 1e-2, 1e-3, 1e-3]
+    )
     ys[:, 16] = rng.uniform(np.log(0.003), np.log(0.5), size=n)  # 300 m .. 50 km
     return jnp.asarray(ys)
 
@@ -118,16 +120,17 @@ def test_solve_case_matches_simulate_with_the_hard_clip():
     r = tj.simulate(p, sc)
     assert bool(m["ok"]) and not bool(m["slack"])
     assert float(m["s_end"]) == pytest.approx(float(m["s_final"]), rel=1e-12)
-    np.testing.assert_allclose(float(m["time_s"]), float(r.summary["retrieval_time_s"]),
-                               rtol=1e-6)  # fmt: skip
-    np.testing.assert_allclose(float(m["theta_end"]), float(r.summary["retrieval_angle_rad"]),
-                               rtol=1e-6)  # fmt: skip
+    np.testing.assert_allclose(float(m["time_s"]), float(r.summary["retrieval_time_s"]), rtol=1e-6)
+    np.testing.assert_allclose(
+        float(m["theta_end"]), float(r.summary["retrieval_angle_rad"]), rtol=1e-6
+    )
     # the smooth |T| undercounts by <= delta = 1e-3 N per thruster and second
     imp = float(r.summary["impulse_total_Ns"])
     deficit = imp - float(m["impulse_Ns"])
     assert 0.0 <= deficit <= 3 * 1e-3 * float(r.summary["retrieval_time_s"])
-    np.testing.assert_allclose(np.asarray(m["final_q"]), np.asarray(r.final_state[:8]),
-                               rtol=1e-4, atol=1e-7)  # fmt: skip
+    np.testing.assert_allclose(
+        np.asarray(m["final_q"]), np.asarray(r.final_state[:8]), rtol=1e-4, atol=1e-7
+    )
 
 
 # ---- gradients ---------------------------------------------------------------------------
@@ -143,8 +146,9 @@ def test_gradient_matches_central_finite_differences(short_case):
     (J, aux), g = tu.value_and_grad(x, tset, batch, OBJECTIVE, cfg)
     assert np.all(np.isfinite(np.asarray(g))) and np.isfinite(float(J))
     # the alpha thruster does saturate in this case (hard clip, forward)
-    r = tj.simulate(tj.Params(L_final=jnp.asarray(15e3), thrust_limit=jnp.asarray(2.0)),
-                    tj.get_scenario("fig4"))  # fmt: skip
+    r = tj.simulate(
+        tj.Params(L_final=jnp.asarray(15e3), thrust_limit=jnp.asarray(2.0)), tj.get_scenario("fig4")
+    )
     assert float(np.nanmax(np.abs(np.asarray(r.history["T_alpha"])))) == pytest.approx(2.0)
     f = lambda z: float(tu._loss_only(z, tset, batch, OBJECTIVE, cfg)[0])  # noqa: E731
     h = 1e-4
@@ -174,8 +178,9 @@ def test_vmap_of_grad_equals_grad_of_vmap(short_case):
 
     per_case = jax.jit(jax.vmap(jax.grad(one), in_axes=(None, 0, 0, 0)))
     g_cases = per_case(x, batch.inputs, batch.mult, batch.off)
-    np.testing.assert_allclose(np.mean(np.asarray(g_cases), axis=0), np.asarray(g_batch),
-                               rtol=1e-10, atol=1e-12)  # fmt: skip
+    np.testing.assert_allclose(
+        np.mean(np.asarray(g_cases), axis=0), np.asarray(g_batch), rtol=1e-10, atol=1e-12
+    )
     assert not np.allclose(g_cases[0], g_cases[1])  # the two cases really differ
 
 
@@ -199,8 +204,14 @@ def test_gradient_finite_over_the_whole_retrieval():
 
 def test_tune_checkpoint_and_resume_continue_the_same_run(short_case, tmp_path):
     spec, _, _ = short_case
-    kw = dict(fields=FIELDS, train=[0, 1], learning_rate=0.01, objective=OBJECTIVE,
-              config=config(1e-6), progress=False)  # fmt: skip
+    kw = dict(
+        fields=FIELDS,
+        train=[0, 1],
+        learning_rate=0.01,
+        objective=OBJECTIVE,
+        config=config(1e-6),
+        progress=False,
+    )
     straight = tu.tune(spec, iterations=2, checkpoint=tmp_path / "a.json", **kw)
     first = tu.tune(spec, iterations=1, checkpoint=tmp_path / "b.json", **kw)
     state = json.loads((tmp_path / "b.json").read_text())
@@ -227,14 +238,28 @@ def test_tune_checkpoint_and_resume_continue_the_same_run(short_case, tmp_path):
 def test_resume_refuses_a_checkpoint_of_another_run(short_case, tmp_path):
     spec, _, _ = short_case
     path = tmp_path / "c.json"
-    path.write_text(json.dumps({"format": tu.CHECKPOINT_FORMAT, "identity": {"spec_hash": "x"},
-                                "history": [], "iteration": 0}))  # fmt: skip
+    path.write_text(
+        json.dumps(
+            {
+                "format": tu.CHECKPOINT_FORMAT,
+                "identity": {"spec_hash": "x"},
+                "history": [],
+                "iteration": 0,
+            }
+        )
+    )
     with pytest.raises(ValueError, match="different tuning run"):
-        tu.tune(spec, fields=FIELDS, train=2, checkpoint=path, resume=True, progress=False,
-                config=config(1e-6))  # fmt: skip
+        tu.tune(
+            spec,
+            fields=FIELDS,
+            train=2,
+            checkpoint=path,
+            resume=True,
+            progress=False,
+            config=config(1e-6),
+        )
     with pytest.raises(ValueError, match="checkpoint exists"):
-        tu.tune(spec, fields=FIELDS, train=2, checkpoint=path, progress=False,
-                config=config(1e-6))  # fmt: skip
+        tu.tune(spec, fields=FIELDS, train=2, checkpoint=path, progress=False, config=config(1e-6))
 
 
 # ---- objective pieces, region, projection -------------------------------------------------
@@ -252,8 +277,14 @@ def test_cvar_is_the_mean_of_the_worst_fraction():
 
 def test_tension_term_is_a_soft_hinge():
     obj = tu.Objective(tension_floor=0.2, tension_temperature=0.02, tension_window=1e-3)
-    base = {"impulse_Ns": 0.0, "final_q": jnp.zeros(8).at[0].set(jnp.pi), "final_qd":
-            jnp.zeros(8), "time_s": 0.0, "s_final": 1.0, "s_end": 1.0}  # fmt: skip
+    base = {
+        "impulse_Ns": 0.0,
+        "final_q": jnp.zeros(8).at[0].set(jnp.pi),
+        "final_qd": jnp.zeros(8),
+        "time_s": 0.0,
+        "s_final": 1.0,
+        "s_end": 1.0,
+    }
     # tension 1 N (z = -40) for 10 rad: negligible
     far = tu.loss_terms({**base, "tension_integral_rad": 10.0 * np.exp(-40.0)}, obj)
     assert float(far["tension"]) < 1e-10
@@ -261,8 +292,9 @@ def test_tension_term_is_a_soft_hinge():
     below = tu.loss_terms({**base, "tension_integral_rad": 1e-2 * np.exp(5.0)}, obj)
     expect = 10.0 * (0.1 + 0.02 * np.log(10.0))
     assert float(below["tension"]) == pytest.approx(expect, rel=1e-3)
-    assert float(tu.soft_min_tension({"tension_integral_rad": 1e-3 * np.exp(5.0)}, obj)) \
-        == pytest.approx(0.1)  # fmt: skip
+    assert float(
+        tu.soft_min_tension({"tension_integral_rad": 1e-3 * np.exp(5.0)}, obj)
+    ) == pytest.approx(0.1)
 
 
 def test_stability_region_and_projection():
@@ -287,8 +319,9 @@ def test_stability_region_and_projection():
     assert d2["K_gamma"] == pytest.approx(0.0, abs=1e-9)  # on the (margin) boundary
     assert d2["K_c"] == pytest.approx(0.0, abs=1e-9)
     assert w[tset.names.index("schedule.law.c_tilde")] == -2.0
-    untouched = [n for n in FIELDS if n not in ("gains.K_gamma.const", "gains.K_c",
-                                                "schedule.law.c_tilde")]  # fmt: skip
+    untouched = [
+        n for n in FIELDS if n not in ("gains.K_gamma.const", "gains.K_c", "schedule.law.c_tilde")
+    ]
     for n in untouched:
         assert w[tset.names.index(n)] == v[tset.names.index(n)]
     # L1 moves L_on with it (tied in the preset)
@@ -352,8 +385,7 @@ def test_tuned_field_dispersed_absolute_is_refused():
 def test_tuning_L_on_needs_a_smooth_switch_on(monkeypatch):
     monkeypatch.setattr(tu, "value_and_grad", lambda *a, **k: pytest.fail("computed"))
     with pytest.raises(ValueError, match="needs a smooth switch-on"):
-        tu.tune(fig4_spec(**SHORT), fields=["schedule.L1"], config=tu.GradConfig(),
-                progress=False)  # fmt: skip
+        tu.tune(fig4_spec(**SHORT), fields=["schedule.L1"], config=tu.GradConfig(), progress=False)
 
 
 def test_grad_config_validation():
@@ -370,20 +402,27 @@ def test_grad_config_validation():
 @pytest.mark.parametrize(
     "args, needle",
     [
-        (["tune", "examples/sweeps/fig4-dispersions.toml", "--w-impulse", "0"],
-         "LossWeights.impulse must be > 0"),
-        (["tune", "examples/sweeps/fig4-dispersions.toml", "--fields", "gains.K_x.const"],
-         "has no field 'K_x'"),
+        (
+            ["tune", "examples/sweeps/fig4-dispersions.toml", "--w-impulse", "0"],
+            "LossWeights.impulse must be > 0",
+        ),
+        (
+            ["tune", "examples/sweeps/fig4-dispersions.toml", "--fields", "gains.K_x.const"],
+            "has no field 'K_x'",
+        ),
         (["tune", "missing.toml"], "missing.toml: no such file"),
         (["tune-report", "--scenarios", "fig9"], "unknown scenario 'fig9'"),
-        (["tune-report", "--spec", "fig9=examples/sweeps/fig2-dispersions-qs.toml"],
-         "expected SCENARIO=PATH"),
+        (
+            ["tune-report", "--spec", "fig9=examples/sweeps/fig2-dispersions-qs.toml"],
+            "expected SCENARIO=PATH",
+        ),
         (["tune-report", "--spec", "fig2=missing.toml"], "no such sweep spec: missing.toml"),
     ],
 )
 def test_cli_bad_input_is_one_line_exit_2(args, needle):
-    r = subprocess.run([sys.executable, "-m", "tether_jax.cli", *args], capture_output=True,
-                       text=True, timeout=120)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-m", "tether_jax.cli", *args], capture_output=True, text=True, timeout=120
+    )
     assert r.returncode == 2, r.stderr
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and needle in lines[0], r.stderr
@@ -400,14 +439,18 @@ def test_gradient_through_the_slack_event_matches_finite_differences():
 
     def loss(z):
         # (the alpha thruster saturates deeply here: K_0 has no gradient to speak of)
-        s = eqx.tree_at(lambda t: (t.control.gains.K_c, t.control.gains.K_gamma.const), sc,
-                        (1.0 * (1 + z[0]), 2.0 * (1 + z[1])))  # fmt: skip
+        s = eqx.tree_at(
+            lambda t: (t.control.gains.K_c, t.control.gains.K_gamma.const),
+            sc,
+            (1.0 * (1 + z[0]), 2.0 * (1 + z[1])),
+        )
         return tu.case_loss(p, s, OBJECTIVE, cfg)
 
     f = eqx.filter_jit(loss)
     J, (terms, m) = f(jnp.zeros(2))
     assert bool(m["slack"]) and float(m["s_end"]) < 0.2 * float(m["s_final"])
     assert float(terms["incomplete"]) > 0
+
     def loss_and_event(z):
         J, (_, m) = loss(z)
         return jnp.stack([J, m["s_end"]])
@@ -441,8 +484,11 @@ def test_gradient_through_the_quasi_static_model_matches_finite_differences():
     g0 = sc.control.gains
 
     def loss(z):
-        s = eqx.tree_at(lambda t: (t.control.gains.K_c, t.control.gains.K_gamma.const), sc,
-                        (g0.K_c * (1 + z[0]), g0.K_gamma.const * (1 + z[1])))  # fmt: skip
+        s = eqx.tree_at(
+            lambda t: (t.control.gains.K_c, t.control.gains.K_gamma.const),
+            sc,
+            (g0.K_c * (1 + z[0]), g0.K_gamma.const * (1 + z[1])),
+        )
         return tu.case_loss(p, s, OBJECTIVE, cfg)
 
     f = eqx.filter_jit(loss)

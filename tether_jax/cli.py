@@ -75,8 +75,9 @@ def _run_scenario(name: str, args):
     if args.printed_equations or longitudinal != "full":  # keep the scenario's slack criterion
         options = dataclasses.replace(scenario.options, longitudinal=longitudinal)
         if args.printed_equations:
-            options = ModelOptions.printed(slack_criterion=scenario.options.slack_criterion,
-                                           longitudinal=longitudinal)  # fmt: skip
+            options = ModelOptions.printed(
+                slack_criterion=scenario.options.slack_criterion, longitudinal=longitudinal
+            )
         scenario = get_scenario(name, options=options)
     result = simulate(paper_params(), scenario, config=_solver_config(args))
     summary = summary_to_json(result)
@@ -150,7 +151,7 @@ def cmd_modes(args) -> int:
         "tension_N": {
             "shuttle": float(eq["tension_shuttle"]),
             "subsatellite": float(eq["tension_subsatellite"]),
-        },  # fmt: skip
+        },
     }
     if args.json:
         print(json.dumps(out))
@@ -159,8 +160,10 @@ def cmd_modes(args) -> int:
         for k, v in out["frequencies"].items():
             print(f"  {k:<15} {v:12.4f}")
         t = out["tension_N"]
-        print(f"equilibrium tension: shuttle {t['shuttle']:.4f} N, "
-              f"subsatellite {t['subsatellite']:.4f} N")  # fmt: skip
+        print(
+            f"equilibrium tension: shuttle {t['shuttle']:.4f} N, "
+            f"subsatellite {t['subsatellite']:.4f} N"
+        )
     return 0
 
 
@@ -186,16 +189,21 @@ def build_parser() -> argparse.ArgumentParser:
             action="store_true",
             help="use the paper's printed coefficients instead of the errata",
         )
-        sp.add_argument("--no-progress", action="store_false", dest="progress",
-                        help="hide the progress bar")  # fmt: skip
+        sp.add_argument(
+            "--no-progress", action="store_false", dest="progress", help="hide the progress bar"
+        )
         sp.add_argument("--out", default="out", help="output folder (default: out/)")
 
     s = sub.add_parser("simulate", help="simulate one scenario (fig2, ...)")
     s.add_argument("scenario")
     s.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    s.add_argument("--longitudinal", choices=LONGITUDINAL, default="full",
-                   help="longitudinal model: 'full' resolves the stiff C2 mode, "
-                        "'quasi_static' slaves it (faster; docs/model.md)")  # fmt: skip
+    s.add_argument(
+        "--longitudinal",
+        choices=LONGITUDINAL,
+        default="full",
+        help="longitudinal model: 'full' resolves the stiff C2 mode, "
+        "'quasi_static' slaves it (faster; docs/model.md)",
+    )
     solver_opts(s)
     s.set_defaults(func=cmd_simulate)
 
@@ -206,8 +214,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("reproduce", help="run every paper scenario and write the report")
     r.add_argument("--report", default="docs/reproduction.md", help="report path")
-    r.add_argument("--readme", default="README.md",
-                   help="README whose generated table block to refresh (if present)")  # fmt: skip
+    r.add_argument(
+        "--readme",
+        default="README.md",
+        help="README whose generated table block to refresh (if present)",
+    )
     solver_opts(r)
     r.set_defaults(func=cmd_reproduce, out="docs/figures")
 

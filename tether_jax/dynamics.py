@@ -76,6 +76,8 @@ def residual(qdd, eta_pp, q, qd, eta_p, nd: NDGroups, forces, opt: ModelOptions)
     n46 = float(opt.a4_a6_eta_coefficient)
     cub5 = 6.0 if opt.a5_cubic_b1b2sq else 0.0
 
+    # the A1-A8 transcription keeps the layout of the paper's rows (read against the paper)
+    # fmt: off
     # (A1) pitch alpha
     r_al = (
         (ddal + ap * (-F - 2.0 * dga * tg + damp_rigid) + 3.0 * G * sa * ca) * cg2 * nu3
@@ -86,7 +88,7 @@ def residual(qdd, eta_pp, q, qd, eta_p, nd: NDGroups, forces, opt: ModelOptions)
                          + (3.0 * Lam + dga**2 + (ddga - F * dga) * tg) * Bb)
         + 2.0 * ap * cg2 * (dCs + ep * Cs)
         + 2.0 * nu * cg2 * (ap * dCn + (ddal + ap * (-F - 2.0 * dga * tg + 3.0 * ep)) * Cn)
-    )  # fmt: skip
+    )
 
     # (A2) roll gamma -- reconstructed (docs/model.md, "A2")
     r_ga = (
@@ -98,7 +100,7 @@ def residual(qdd, eta_pp, q, qd, eta_p, nd: NDGroups, forces, opt: ModelOptions)
                          + (ddal + ap * (6.0 * ep - F) - dG * 3.0 * G * sa * ca) * Bb)
         + 2.0 * dga * (dCs + ep * Cs)
         + 2.0 * nu * (dga * dCn + (ddga + dga * (-F + 3.0 * ep) + stiff_g_elastic * sg * cg) * Cn)
-    )  # fmt: skip
+    )
 
     # common transverse pieces
     roll_drive = stiff_rigid_g * sg * cg  # [(1+a')^2 + 3G c^2 a] s g c g
@@ -126,7 +128,7 @@ def residual(qdd, eta_pp, q, qd, eta_p, nd: NDGroups, forces, opt: ModelOptions)
                        + _PI2 * (0.75 * a1**3 + 0.75 * a1 * b1**2 + 6.0 * a1 * a2**2
                                  + 4.0 * a2 * b1 * b2 + 2.0 * a1 * b2**2))
         - (2.0 * ap * sg * db1 + euler_g * b1) + e83sg * b2
-    )  # fmt: skip
+    )
 
     # (A4) A2
     r_a2 = (
@@ -137,7 +139,7 @@ def residual(qdd, eta_pp, q, qd, eta_p, nd: NDGroups, forces, opt: ModelOptions)
                              + 0.5 * _PI2 * (3.0 * a1**2 * a2 + 6.0 * a2**3 + 2.0 * a1 * b1 * b2
                                              + a2 * b1**2 + 6.0 * a2 * b2**2))
         - (2.0 * ap * sg * db2 + euler_g46 * b2) - e83sg * b1
-    )  # fmt: skip
+    )
 
     # (A5) B1
     r_b1 = (
@@ -148,7 +150,7 @@ def residual(qdd, eta_pp, q, qd, eta_p, nd: NDGroups, forces, opt: ModelOptions)
                        + _PI2 * (0.75 * b1**3 + 0.75 * b1 * a1**2 + 4.0 * b2 * a1 * a2
                                  + 2.0 * b1 * a2**2 + cub5 * b1 * b2**2))
         + (2.0 * ap * sg * da1 + euler_g * a1) - e83sg * a2
-    )  # fmt: skip
+    )
 
     # (A6) B2
     r_b2 = (
@@ -159,7 +161,7 @@ def residual(qdd, eta_pp, q, qd, eta_p, nd: NDGroups, forces, opt: ModelOptions)
                              + 0.5 * _PI2 * (3.0 * b1**2 * b2 + 6.0 * b2**3 + 2.0 * b1 * a1 * a2
                                              + a1**2 * b2 + 6.0 * a2**2 * b2))
         + (2.0 * ap * sg * da2 + euler_g46 * a2) + e83sg * a1
-    )  # fmt: skip
+    )
 
     centrifugal = ap**2 * cg2 + dga**2 + (3.0 * ca2 * cg2 - 1.0) * G
     transverse_sq = a1**2 + 4.0 * a2**2 + b1**2 + 4.0 * b2**2
@@ -173,7 +175,7 @@ def residual(qdd, eta_pp, q, qd, eta_p, nd: NDGroups, forces, opt: ModelOptions)
         + wc2 * (Cs + 0.5 * _PI2 * transverse_sq)
         + 2.0 * k * nu * (dga * dAa + (ddga + dga * (-F + 3.0 * ep)) * Aa)
         - 2.0 * k * nu * cg * (ap * dBb + (ddal + ap * (-F + 3.0 * ep - dga * tg)) * Bb)
-    )  # fmt: skip
+    )
 
     # (A8) modified C2 = (C1-eq - C2-eq)/nu
     A8, dA8 = a1 - 0.125 * a2, da1 - 0.125 * da2
@@ -189,8 +191,9 @@ def residual(qdd, eta_pp, q, qd, eta_p, nd: NDGroups, forces, opt: ModelOptions)
         - 12.0 / _PI2 * k * cg * (ap * dB8 + (ddal + ap * (-F - dga * tg + 3.0 * ep)) * B8)
         + 4.0 * k * ep * (1.0 - 6.0 / _PI2) * (ap * cg * b1 - dga * a1)
         - 2.0 * k * ep * (1.0 - 1.5 / _PI2) * (ap * cg * b2 - dga * a2)
-    )  # fmt: skip
+    )
 
+    # fmt: on
     lhs = jnp.stack([r_al, r_ga, r_a1, r_a2, r_b1, r_b2, r_c1, r_c2])
     return lhs - forces
 
@@ -314,8 +317,18 @@ def strain_forces(q, eps_like, nd: NDGroups):
     g = jnp.asarray(_KV_W * eps_like) @ dq  # int eps_like d eps/dq_j dxi
     W2, wc2 = nd.Omega2, nd.omega_c2
     zero = jnp.zeros_like(g[0])
-    return jnp.stack([zero, zero, W2 * g[A1], W2 * g[A2], W2 * g[B1], W2 * g[B2],
-                      wc2 * g[C1], W2 * (g[C1] - g[C2])])  # fmt: skip
+    return jnp.stack(
+        [
+            zero,
+            zero,
+            W2 * g[A1],
+            W2 * g[A2],
+            W2 * g[B1],
+            W2 * g[B2],
+            wc2 * g[C1],
+            W2 * (g[C1] - g[C2]),
+        ]
+    )
 
 
 def kelvin_voigt_forces(q, qd, nd: NDGroups, tau_theta):

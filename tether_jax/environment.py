@@ -20,19 +20,22 @@ import numpy as np
 from .options import ModelOptions
 from .params import Orbit, Params
 
+# a table: the three columns of Vallado's Table 8-4, row for row
+# fmt: off
 # Vallado Table 8-4: base altitude [km], nominal density [kg/m^3], scale height [km]
 _H0_KM = np.array([0, 25, 30, 40, 50, 60, 70, 80, 90, 100, 110, 120, 130, 140, 150, 180,
-                   200, 250, 300, 350, 400, 450, 500, 600, 700, 800, 900, 1000], float)  # fmt: skip
+                   200, 250, 300, 350, 400, 450, 500, 600, 700, 800, 900, 1000], float)
 _RHO0 = np.array([1.225, 3.899e-2, 1.774e-2, 3.972e-3, 1.057e-3, 3.206e-4, 8.770e-5,
                   1.905e-5, 3.396e-6, 5.297e-7, 9.661e-8, 2.438e-8, 8.484e-9, 3.845e-9,
                   2.070e-9, 5.464e-10, 2.789e-10, 7.248e-11, 2.418e-11, 9.518e-12,
                   3.725e-12, 1.585e-12, 6.967e-13, 1.454e-13, 3.614e-14, 1.170e-14,
-                  5.245e-15, 3.019e-15])  # fmt: skip
+                  5.245e-15, 3.019e-15])
 _SCALE_KM = np.array([7.249, 6.349, 6.682, 7.554, 8.382, 7.714, 6.549, 5.799, 5.382, 5.877,
                       7.263, 9.473, 12.636, 16.149, 22.523, 29.740, 37.105, 45.546, 53.628,
                       53.298, 58.515, 60.828, 63.822, 71.835, 88.667, 124.64, 181.05,
-                      268.00])  # fmt: skip
+                      268.00])
 
+# fmt: on
 _GL_NODES, _GL_WEIGHTS = np.polynomial.legendre.leggauss(8)
 _XI = 0.5 * (_GL_NODES + 1.0)  # quadrature on [0, 1]
 _W = 0.5 * _GL_WEIGHTS
@@ -156,5 +159,6 @@ def _tether_drag_forces(p: Params, kin, q, L):
     rot = p.m_s * L**2 * thetadot**2
     el = p.rho_t * L**3 * thetadot**2
     zero = jnp.zeros_like(Q_al)
-    return jnp.stack([Q_al / rot, Q_ga / rot, QA[0] / el, QA[1] / el, QB[0] / el, QB[1] / el,
-                      zero, zero])  # fmt: skip
+    return jnp.stack(
+        [Q_al / rot, Q_ga / rot, QA[0] / el, QA[1] / el, QB[0] / el, QB[1] / el, zero, zero]
+    )

@@ -173,9 +173,18 @@ class Linearization(NamedTuple):
     u_ref: jax.Array  # (3,) feedback thrusts at the reference (0 without gains)
 
 
-def linearize(params: Params | None = None, L=None, *, eta_p=0.0, eta_pp=0.0, q_ref=None,
-              qd_ref=None, nd: NDGroups | None = None, options: ModelOptions | None = None,
-              gains: Gains | None = None) -> Linearization:  # fmt: skip
+def linearize(
+    params: Params | None = None,
+    L=None,
+    *,
+    eta_p=0.0,
+    eta_pp=0.0,
+    q_ref=None,
+    qd_ref=None,
+    nd: NDGroups | None = None,
+    options: ModelOptions | None = None,
+    gains: Gains | None = None,
+) -> Linearization:
     """Linearize the full model A1-A8 by `jax.jacfwd` of `dynamics.residual`.
 
     Args:
@@ -204,8 +213,11 @@ def linearize(params: Params | None = None, L=None, *, eta_p=0.0, eta_pp=0.0, q_
     qd_ref = jnp.zeros(8) if qd_ref is None else jnp.asarray(qd_ref, dtype=float)
     if gains is not None:
         gains = jax.tree.map(lambda x: jnp.asarray(x, dtype=float), gains)
-    args = (jnp.asarray(eta_p, dtype=float), jnp.asarray(eta_pp, dtype=float),
-            jnp.asarray(1.0 if L is None else L, dtype=float))  # fmt: skip
+    args = (
+        jnp.asarray(eta_p, dtype=float),
+        jnp.asarray(eta_pp, dtype=float),
+        jnp.asarray(1.0 if L is None else L, dtype=float),
+    )
     return _linearize(nd, q_ref, qd_ref, *args, opt, gains)
 
 
@@ -379,14 +391,28 @@ def paper_matrices(eta_p, omega_1, omega_c, eta_pp=0.0, coupling_83_times_eta=Tr
     Ct_b = np.array([[2 * e, 0, 0], [2 * k * e, 3 * e, -c83], [k * e, c83, 3 * e]], float)
     return {
         "11a": {"M": Ma, "C": Ca, "K": Ka, "b": np.array([-1.0, 0, 0])},
-        "11b": {"M": Mb, "C": Cb, "K": Kb, "b": np.array([1.0, 0, 0]),
-                "f": -np.array([2.0, 4 * k, 0]) * e},
-        "11c": {"M": 1.0, "C": 2 * e, "K": float(omega_c) ** 2, "b": 1.0,
-                "f": 3.0 - (float(eta_pp) + e**2)},
+        "11b": {
+            "M": Mb,
+            "C": Cb,
+            "K": Kb,
+            "b": np.array([1.0, 0, 0]),
+            "f": -np.array([2.0, 4 * k, 0]) * e,
+        },
+        "11c": {
+            "M": 1.0,
+            "C": 2 * e,
+            "K": float(omega_c) ** 2,
+            "b": 1.0,
+            "f": 3.0 - (float(eta_pp) + e**2),
+        },
         "12": {"C": Ct_a, "K": np.diag([4.0, w2, 4 * w2]), "b": np.array([-1.0, -k, k / 2])},
-        "14": {"C": Ct_b, "K": np.diag([3.0, w2, 4 * w2]), "b": np.array([1.0, -k, k / 2]),
-               "f": -np.array([2.0, 2 * k, k]) * e},
-    }  # fmt: skip
+        "14": {
+            "C": Ct_b,
+            "K": np.diag([3.0, w2, 4 * w2]),
+            "b": np.array([1.0, -k, k / 2]),
+            "f": -np.array([2.0, 2 * k, k]) * e,
+        },
+    }
 
 
 def _first_order(C, K):
@@ -394,8 +420,9 @@ def _first_order(C, K):
     return np.block([[np.zeros((n, n)), np.eye(n)], [-K, -C]])
 
 
-def closed_loop(gains: Gains, eta_p, omega_1, omega_c, nu=0.0, *,
-                coupling_83_times_eta=True) -> dict:  # fmt: skip
+def closed_loop(
+    gains: Gains, eta_p, omega_1, omega_c, nu=0.0, *, coupling_83_times_eta=True
+) -> dict:
     """The simplified closed loop: Eqs. (12), (14), (11c) with Eqs. (13), (15), (16).
 
     Thrusts (gains evaluated at nu, eta' and gamma = 0, i.e. c^2 gamma = 1):
@@ -441,14 +468,24 @@ def closed_loop(gains: Gains, eta_p, omega_1, omega_c, nu=0.0, *,
         ("in_plane", C_b, P["14"]["K"], P["14"]["b"], A_b),
     ):
         lam = np.linalg.eigvals(A)
-        out[name] = {"C": Cm, "K": Km, "b": b, "A": A, "eigenvalues": lam,
-                     "max_real": float(lam.real.max())}  # fmt: skip
+        out[name] = {
+            "C": Cm,
+            "K": Km,
+            "b": b,
+            "A": A,
+            "eigenvalues": lam,
+            "max_real": float(lam.real.max()),
+        }
     out["in_plane"]["f"] = f_b
     d_c = 2 * e + G["K_c"] * float(omega_c)
     A_c = np.array([[0.0, 1.0], [-(float(omega_c) ** 2), -d_c]])
     lam_c = np.linalg.eigvals(A_c)
-    out["longitudinal"] = {"A": A_c, "eigenvalues": lam_c, "max_real": float(lam_c.real.max()),
-                           "damping": d_c}  # fmt: skip
+    out["longitudinal"] = {
+        "A": A_c,
+        "eigenvalues": lam_c,
+        "max_real": float(lam_c.real.max()),
+        "damping": d_c,
+    }
     conditions = {
         "K_gamma > 2": G["K_gamma"] > 2.0,
         "K_A1 > 3/k": G["K_A1"] > 3.0 / k,
@@ -467,8 +504,7 @@ def closed_loop(gains: Gains, eta_p, omega_1, omega_c, nu=0.0, *,
 # ---- frozen quasi-steady retrieval state -------------------------------------------
 
 
-def quasi_steady_state(params: Params, L, eta_p, *, eta_pp=0.0, options=None,
-                       iterations: int = 12):  # fmt: skip
+def quasi_steady_state(params: Params, L, eta_p, *, eta_pp=0.0, options=None, iterations: int = 12):
     """q with q' = q'' = 0 that solves A1-A8 at frozen L [m], eta', eta'' (no thrust, e = 0).
 
     During an uncontrolled retrieval this is the state the motion oscillates about: the

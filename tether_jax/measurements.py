@@ -48,9 +48,21 @@ import jax.numpy as jnp
 from .dynamics import A1, A2, ALPHA, B1, B2, C1, C2, GAMMA
 
 CHANNELS = (
-    "d1", "d2", "d3", "d4", "R_s", "alpha_m_pi", "gamma",
-    "d1_p", "d2_p", "d3_p", "d4_p", "R_s_p", "alpha_p", "gamma_p",
-)  # fmt: skip
+    "d1",
+    "d2",
+    "d3",
+    "d4",
+    "R_s",
+    "alpha_m_pi",
+    "gamma",
+    "d1_p",
+    "d2_p",
+    "d3_p",
+    "d4_p",
+    "R_s_p",
+    "alpha_p",
+    "gamma_p",
+)
 N_CHANNELS = len(CHANNELS)
 N_VALUES = 7  # channels 0..6 are values, 7..13 their theta-rates (same order)
 D1, D2, D3, D4, RANGE, PITCH, ROLL = range(N_VALUES)
@@ -125,10 +137,24 @@ def sensor_values(q, qd, L, eta_p):
     cs, dcs = q[C1] + q[C2], qd[C1] + qd[C2]
     R_s = L * (1.0 + cs)  # Eq. 4 at xi = 1
     dR_s = L * (eta_p * (1.0 + cs) + dcs)  # L' = eta' L
-    return jnp.stack([
-        d1, d2, d3, d4, R_s, q[ALPHA] - jnp.pi, q[GAMMA],
-        dd1, dd2, dd3, dd4, dR_s, qd[ALPHA], qd[GAMMA],
-    ])  # fmt: skip
+    return jnp.stack(
+        [
+            d1,
+            d2,
+            d3,
+            d4,
+            R_s,
+            q[ALPHA] - jnp.pi,
+            q[GAMMA],
+            dd1,
+            dd2,
+            dd3,
+            dd4,
+            dR_s,
+            qd[ALPHA],
+            qd[GAMMA],
+        ]
+    )
 
 
 def estimate(sensors, L, eta_p):

@@ -48,11 +48,18 @@ def monitor_values(sys: System, theta, y):
     """The monitored quantities at one state (also the initial monitor values)."""
     tension, high, L, q = _values(sys, theta, y)
     below = L < FLOOR_REGION_M
-    return jnp.stack([
-        tension, L, jnp.where(below, tension, NONE), jnp.where(below, high, -NONE),
-        jnp.abs(q[0] - jnp.pi), jnp.abs(q[1]),
-        jnp.sqrt(q[2] ** 2 + q[3] ** 2), jnp.sqrt(q[4] ** 2 + q[5] ** 2),
-    ])  # fmt: skip
+    return jnp.stack(
+        [
+            tension,
+            L,
+            jnp.where(below, tension, NONE),
+            jnp.where(below, high, -NONE),
+            jnp.abs(q[0] - jnp.pi),
+            jnp.abs(q[1]),
+            jnp.sqrt(q[2] ** 2 + q[3] ** 2),
+            jnp.sqrt(q[4] ** 2 + q[5] ** 2),
+        ]
+    )
 
 
 # running minimum (True) or maximum (False) per entry of MONITOR_NAMES; entry 1, the
@@ -175,8 +182,9 @@ class RecordingController(diffrax.AbstractAdaptiveStepSizeController):
         tnext, state = self.inner.init(terms, t0, t1, y0, dt0, args, func, error_order)
         return tnext, (state, tnext - t0)
 
-    def adapt_step_size(self, t0, t1, y0, y1_candidate, args, y_error, error_order,
-                        controller_state):  # fmt: skip
+    def adapt_step_size(
+        self, t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state
+    ):
         keep, next_t0, next_t1, jump, state, result = self.inner.adapt_step_size(
             t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state[0]
         )

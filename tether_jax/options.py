@@ -63,9 +63,7 @@ class ModelOptions(eqx.Module):
         if self.a8_length_constant not in (0.25, 0.5):
             raise ValueError("ModelOptions.a8_length_constant must be 0.25 or 0.5")
         if self.slack_criterion not in ("end_strain", "c1", "linear"):
-            raise ValueError(
-                "ModelOptions.slack_criterion must be 'end_strain', 'c1' or 'linear'"
-            )
+            raise ValueError("ModelOptions.slack_criterion must be 'end_strain', 'c1' or 'linear'")
 
         if self.longitudinal not in ("full", "quasi_static"):
             raise ValueError("ModelOptions.longitudinal must be 'full' or 'quasi_static'")

@@ -49,8 +49,16 @@ class RetrievalProgress:
             stream.
     """
 
-    def __init__(self, label: str, L_initial: float, L_final: float, *, enabled: bool = True,
-                 stream=None, tty: bool | None = None):  # fmt: skip
+    def __init__(
+        self,
+        label: str,
+        L_initial: float,
+        L_final: float,
+        *,
+        enabled: bool = True,
+        stream=None,
+        tty: bool | None = None,
+    ):
         self.label = label
         self.enabled = enabled
         self.stream = sys.stderr if stream is None else stream
@@ -64,9 +72,13 @@ class RetrievalProgress:
         if enabled and self.tty:
             from tqdm import tqdm
 
-            self._bar = tqdm(total=100.0, file=self.stream, desc=label, leave=True,
-                             bar_format="{desc}: {percentage:3.0f}%|{bar}| {postfix} "
-                                        "[{elapsed}<{remaining}]")  # fmt: skip
+            self._bar = tqdm(
+                total=100.0,
+                file=self.stream,
+                desc=label,
+                leave=True,
+                bar_format="{desc}: {percentage:3.0f}%|{bar}| {postfix} [{elapsed}<{remaining}]",
+            )
             self._bar.set_postfix_str("compiling or loading the program", refresh=True)
 
     def percent(self, L_m: float) -> float:
@@ -129,8 +141,17 @@ class CountProgress:
         unit: the counted thing ('sample').  enabled, stream, tty: as `RetrievalProgress`.
     """
 
-    def __init__(self, label: str, total: int, initial: int = 0, *, unit: str = "sample",
-                 enabled: bool = True, stream=None, tty: bool | None = None):  # fmt: skip
+    def __init__(
+        self,
+        label: str,
+        total: int,
+        initial: int = 0,
+        *,
+        unit: str = "sample",
+        enabled: bool = True,
+        stream=None,
+        tty: bool | None = None,
+    ):
         self.label, self.total, self.n, self.unit = label, int(total), int(initial), unit
         self.enabled = enabled
         self.stream = sys.stderr if stream is None else stream
@@ -142,8 +163,15 @@ class CountProgress:
         if enabled and self.tty:
             from tqdm import tqdm
 
-            self._bar = tqdm(total=self.total, initial=self.n, file=self.stream, desc=label,
-                             unit=unit, dynamic_ncols=True, smoothing=0.3)  # fmt: skip
+            self._bar = tqdm(
+                total=self.total,
+                initial=self.n,
+                file=self.stream,
+                desc=label,
+                unit=unit,
+                dynamic_ncols=True,
+                smoothing=0.3,
+            )
 
     def _next_mark(self, n: int) -> int:
         step = max(self.total // 10, 1)
@@ -179,5 +207,8 @@ class CountProgress:
     def _line(self) -> None:
         elapsed = time.perf_counter() - self._t0
         note = f"; {self._note}" if self._note else ""
-        print(f"{self.label}: {self.n:,}/{self.total:,} {self.unit}s ({elapsed:.1f} s{note})",
-              file=self.stream, flush=True)  # fmt: skip
+        print(
+            f"{self.label}: {self.n:,}/{self.total:,} {self.unit}s ({elapsed:.1f} s{note})",
+            file=self.stream,
+            flush=True,
+        )

@@ -179,9 +179,16 @@ def render(summaries: dict, figures: dict, extras: dict | None = None) -> str:
             continue
         s = summaries[name]
         ours = _ours(s)
-        lines += [f"## {name}", "", f"Status: `{s['status']}`.", "",
-                  f"![{name}]({figures.get(name, '')})", "",
-                  "| quantity | paper | ours | note |", "|---|---|---|---|"]  # fmt: skip
+        lines += [
+            f"## {name}",
+            "",
+            f"Status: `{s['status']}`.",
+            "",
+            f"![{name}]({figures.get(name, '')})",
+            "",
+            "| quantity | paper | ours | note |",
+            "|---|---|---|---|",
+        ]
         notes = []
         for key, label, paper_text, _ in rows:
             note = ""

@@ -81,8 +81,9 @@ def _mixed(name, gains, options, c_tilde, L1, L2):
     )
 
 
-def fig3(options: ModelOptions | None = None, c_tilde: float = -0.36, L1: float = 20e3,
-         L2: float = 10e3) -> Scenario:  # fmt: skip
+def fig3(
+    options: ModelOptions | None = None, c_tilde: float = -0.36, L1: float = 20e3, L2: float = 10e3
+) -> Scenario:
     """Fig. 3: mixed strategy, Eq. 17 above L1 = 20 km, then thrusters with Eq. 18
     (no transverse-vibration feedback).  The paper stops "when L is about 6 km, C1
     becomes zero": by default this scenario uses that criterion (slack_criterion="c1");
@@ -91,8 +92,9 @@ def fig3(options: ModelOptions | None = None, c_tilde: float = -0.36, L1: float 
     return _mixed("fig3", eq18_gains(), options, c_tilde, L1, L2)
 
 
-def fig4(options: ModelOptions | None = None, c_tilde: float = -0.36, L1: float = 20e3,
-         L2: float = 10e3) -> Scenario:  # fmt: skip
+def fig4(
+    options: ModelOptions | None = None, c_tilde: float = -0.36, L1: float = 20e3, L2: float = 10e3
+) -> Scenario:
     """Fig. 4: mixed strategy with Eqs. 13/15/16 below L1 (transverse feedback),
     uniform retrieval below L2 = 10 km."""
     return _mixed("fig4", fig4_gains(), options, c_tilde, L1, L2)
@@ -103,8 +105,14 @@ def fig2_eq18(options: ModelOptions | None = None, c_tilde: float = -0.36) -> Sc
     will be stable ... no vibration measurement is then needed'); Fig. 2's initial state
     and exponential retrieval."""
     sc = fig2(options, c_tilde)
-    return Scenario(name="fig2-eq18", q0=sc.q0, qd0=sc.qd0, schedule=sc.schedule,
-                    control=Control(gains=eq18_gains()), options=sc.options)  # fmt: skip
+    return Scenario(
+        name="fig2-eq18",
+        q0=sc.q0,
+        qd0=sc.qd0,
+        schedule=sc.schedule,
+        control=Control(gains=eq18_gains()),
+        options=sc.options,
+    )
 
 
 SCENARIOS = {"fig2": fig2, "fig3": fig3, "fig4": fig4, "fig2-eq18": fig2_eq18}

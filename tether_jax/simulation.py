@@ -109,13 +109,16 @@ def as_solver(solver):
         try:
             return SOLVERS[solver.lower()]()
         except KeyError:
-            raise ValueError(f"unknown solver {solver!r}; known: {', '.join(SOLVERS)} (or "
-                             f"pass an adaptive diffrax solver, e.g. diffrax.Dopri8())") \
-                from None  # fmt: skip
+            raise ValueError(
+                f"unknown solver {solver!r}; known: {', '.join(SOLVERS)} (or "
+                f"pass an adaptive diffrax solver, e.g. diffrax.Dopri8())"
+            ) from None
     if not isinstance(solver, diffrax.AbstractAdaptiveSolver):
-        raise ValueError(f"SolverConfig.solver must be an adaptive diffrax solver (e.g. "
-                         f"diffrax.Dopri8()) or one of {', '.join(SOLVERS)}, got "
-                         f"{solver!r}")  # fmt: skip
+        raise ValueError(
+            f"SolverConfig.solver must be an adaptive diffrax solver (e.g. "
+            f"diffrax.Dopri8()) or one of {', '.join(SOLVERS)}, got "
+            f"{solver!r}"
+        )
     return solver
 
 
@@ -160,8 +163,16 @@ def _events(eta_final, switch_ratio=None, root_tol=(1e-10, 1e-12)):
 
 
 _MODES = ("A1", "A2", "B1", "B2", "C1", "C2")
-_OUTPUT_ROWS = ("L", "T_alpha", "T_gamma", "T_c", "tension_shuttle", "tension_subsatellite",
-                "tension_swing_shuttle", "tension_swing_subsatellite")  # fmt: skip
+_OUTPUT_ROWS = (
+    "L",
+    "T_alpha",
+    "T_gamma",
+    "T_c",
+    "tension_shuttle",
+    "tension_subsatellite",
+    "tension_swing_shuttle",
+    "tension_swing_subsatellite",
+)
 # the rows of Result.history, in order (also sizes the sweep's memory estimate)
 HISTORY_NAMES = ("theta", "t", "L", "alpha_minus_pi", "gamma", *_MODES, *_OUTPUT_ROWS[1:])
 
@@ -247,14 +258,22 @@ def _start(sys: System, y0, t0, t1, cfg: SolverConfig) -> Carry:
     """The carry of a phase that starts at (t0, y0) with the first step `_DT0`."""
     term, solver = _term(), _solver(cfg)
     t0 = jnp.asarray(t0, y0.dtype)
-    tnext, cstate = _controller(cfg).init(term, t0, t1, y0, _DT0, sys, solver.func,
-                                          solver.error_order(term))  # fmt: skip
+    tnext, cstate = _controller(cfg).init(
+        term, t0, t1, y0, _DT0, sys, solver.func, solver.error_order(term)
+    )
     tnext = jnp.minimum(tnext, t1)
     zero = jnp.zeros((), jnp.int32)
-    return Carry(t=t0, y=y0, dt=cstate[1], controller_state=cstate[0],
-                 solver_state=solver.init(term, t0, tnext, y0, sys),
-                 made_jump=jnp.asarray(False), num_steps=zero, num_accepted_steps=zero,
-                 num_rejected_steps=zero)  # fmt: skip
+    return Carry(
+        t=t0,
+        y=y0,
+        dt=cstate[1],
+        controller_state=cstate[0],
+        solver_state=solver.init(term, t0, tnext, y0, sys),
+        made_jump=jnp.asarray(False),
+        num_steps=zero,
+        num_accepted_steps=zero,
+        num_rejected_steps=zero,
+    )
 
 
 def _integrate(sys: System, carry: Carry, t1, ts, cfg: SolverConfig, event, max_steps: int):
@@ -269,9 +288,12 @@ def _integrate(sys: System, carry: Carry, t1, ts, cfg: SolverConfig, event, max_
         dt0=carry.dt,
         y0=carry.y,
         args=sys,
-        saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=jnp.clip(ts, carry.t, t1)),
-                                    diffrax.SubSaveAt(t1=True)],
-                              controller_state=True, solver_state=True, made_jump=True),
+        saveat=diffrax.SaveAt(
+            subs=[diffrax.SubSaveAt(ts=jnp.clip(ts, carry.t, t1)), diffrax.SubSaveAt(t1=True)],
+            controller_state=True,
+            solver_state=True,
+            made_jump=True,
+        ),
         stepsize_controller=_controller(cfg),
         event=event,
         max_steps=max_steps,
@@ -279,15 +301,20 @@ def _integrate(sys: System, carry: Carry, t1, ts, cfg: SolverConfig, event, max_
         controller_state=(carry.controller_state, carry.dt),
         solver_state=carry.solver_state,
         made_jump=carry.made_jump,
-    )  # fmt: skip
+    )
     (_, ts_end), (_, ys_end) = sol.ts, sol.ys
     st = sol.stats
-    nxt = Carry(t=ts_end[-1], y=ys_end[-1], dt=sol.controller_state[1],
-                controller_state=sol.controller_state[0], solver_state=sol.solver_state,
-                made_jump=jnp.asarray(sol.made_jump),
-                num_steps=carry.num_steps + st["num_steps"],
-                num_accepted_steps=carry.num_accepted_steps + st["num_accepted_steps"],
-                num_rejected_steps=carry.num_rejected_steps + st["num_rejected_steps"])  # fmt: skip
+    nxt = Carry(
+        t=ts_end[-1],
+        y=ys_end[-1],
+        dt=sol.controller_state[1],
+        controller_state=sol.controller_state[0],
+        solver_state=sol.solver_state,
+        made_jump=jnp.asarray(sol.made_jump),
+        num_steps=carry.num_steps + st["num_steps"],
+        num_accepted_steps=carry.num_accepted_steps + st["num_accepted_steps"],
+        num_rejected_steps=carry.num_rejected_steps + st["num_rejected_steps"],
+    )
     return sol, nxt
 
 
@@ -306,8 +333,9 @@ class Segment(eqx.Module):
         return self.result == diffrax.RESULTS.max_steps_reached
 
 
-def _segment(sys: System, carry: Carry, t1, ts, cfg: SolverConfig, event, n_events: int,
-             max_steps: int) -> Segment:  # fmt: skip
+def _segment(
+    sys: System, carry: Carry, t1, ts, cfg: SolverConfig, event, n_events: int, max_steps: int
+) -> Segment:
     sol, nxt = _integrate(sys, carry, t1, ts, cfg, event, max_steps)
     (ts_grid, _), (ys_grid, _) = sol.ts, sol.ys
     # rows before this call's start repeat its initial state: they belong to an earlier one
@@ -331,9 +359,12 @@ def _status(segment: Segment):
     return jnp.where(
         ~ok,
         Status.SOLVER_FAILURE,
-        jnp.where(ev_slack, Status.SLACK, jnp.where(ev_reached, Status.REACHED_FINAL_LENGTH,
-                                                     Status.INCOMPLETE)),
-    )  # fmt: skip
+        jnp.where(
+            ev_slack,
+            Status.SLACK,
+            jnp.where(ev_reached, Status.REACHED_FINAL_LENGTH, Status.INCOMPLETE),
+        ),
+    )
 
 
 def _root_failed(result):
@@ -350,8 +381,11 @@ def _final_status(status, y_end, valid):
 
 
 def _stats(carry: Carry):
-    return {"num_steps": carry.num_steps, "num_accepted_steps": carry.num_accepted_steps,
-            "num_rejected_steps": carry.num_rejected_steps}  # fmt: skip
+    return {
+        "num_steps": carry.num_steps,
+        "num_accepted_steps": carry.num_accepted_steps,
+        "num_rejected_steps": carry.num_rejected_steps,
+    }
 
 
 def _augmented_field(theta, y, sys):
@@ -367,8 +401,7 @@ def _full_events(sys: System):
 
 
 def _first_phase_events(sys: System):
-    return _events(sys.params.eta_final, sys.options.quasi_static_ratio,
-                   root_tol=_QS_ROOT_TOL), 3  # fmt: skip
+    return _events(sys.params.eta_final, sys.options.quasi_static_ratio, root_tol=_QS_ROOT_TOL), 3
 
 
 def _second_phase_events(sys: System):
@@ -409,8 +442,7 @@ def solve(params: Params, scenario: Scenario, cfg: SolverConfig):
 
 
 def _full_model(sys: System) -> System:
-    return System(sys.params, sys.control, sys.schedule,
-                  _with(sys.options, longitudinal="full"))  # fmt: skip
+    return System(sys.params, sys.control, sys.schedule, _with(sys.options, longitudinal="full"))
 
 
 def _two_phase_start(params: Params, scenario: Scenario, cfg: SolverConfig):
@@ -435,8 +467,7 @@ def _handover(sys: System, seg1: Segment, start_reduced, t1):
     return switched, y2, theta_s, t1_second
 
 
-def _finish_two_phase(sys: System, full: System, ts, seg1: Segment, seg2: Segment, switched,
-                      valid):  # fmt: skip
+def _finish_two_phase(sys: System, full: System, ts, seg1: Segment, seg2: Segment, switched, valid):
     """Outputs of the two-phase quasi-static retrieval: first-phase rows before the
     hand-over, second-phase rows after it."""
     theta_s = seg1.carry.t
@@ -468,7 +499,8 @@ def _solve_two_phase(params: Params, scenario: Scenario, cfg: SolverConfig):
     Both phases always run (a zero-length second phase when the first one ends the
     retrieval), so the program is the same for every member of a batch."""
     sys, full, ts, t1, valid, start_reduced, t1_first, carry1 = _two_phase_start(
-        params, scenario, cfg)  # fmt: skip
+        params, scenario, cfg
+    )
     ev1, n1 = _first_phase_events(full)
     seg1 = _segment(full, carry1, t1_first, ts, cfg, ev1, n1, cfg.max_steps)
     switched, y2, theta_s, t1_second = _handover(sys, seg1, start_reduced, t1)
@@ -553,8 +585,7 @@ def _second_phase_start(sys: System, seg1: Segment, start_reduced, t1, cfg: Solv
     return switched, _start(sys, y2, theta_s, t1_second, cfg), t1_second
 
 
-def _run_phase(sys: System, carry: Carry, t1, ts, cfg: SolverConfig, phase: str,
-               report) -> Segment:  # fmt: skip
+def _run_phase(sys: System, carry: Carry, t1, ts, cfg: SolverConfig, phase: str, report) -> Segment:
     """A phase as consecutive segments of `cfg.segment_steps` steps, each continuing
     exactly where the last stopped, until an event, a failure, t1 or `cfg.max_steps`
     steps (rounded up to whole segments); `report(carry)` after each.  Returns the last
@@ -581,15 +612,17 @@ def _solve_in_segments(params: Params, scenario: Scenario, cfg: SolverConfig, re
         seg = _run_phase(sys, carry, t1, ts, cfg, "full", report)
         return _finish_jit(sys, seg.ts, seg.ys, seg, valid)
     sys, full, ts, t1, valid, start_reduced, t1_first, carry1 = _two_phase_start_jit(
-        params, scenario, cfg)  # fmt: skip
+        params, scenario, cfg
+    )
     seg1 = _run_phase(full, carry1, t1_first, ts, cfg, "first", report)
     switched, carry2, t1_second = _second_phase_start(sys, seg1, start_reduced, t1, cfg)
     seg2 = _run_phase(sys, carry2, t1_second, ts, cfg, "second", report)
     return _finish_two_phase_jit(sys, full, ts, seg1, seg2, switched, valid)
 
 
-def simulate(params: Params, scenario: Scenario, *, config: SolverConfig | None = None,
-             **overrides) -> Result:  # fmt: skip
+def simulate(
+    params: Params, scenario: Scenario, *, config: SolverConfig | None = None, **overrides
+) -> Result:
     """Simulate one retrieval.
 
     Args:
@@ -613,15 +646,17 @@ def simulate(params: Params, scenario: Scenario, *, config: SolverConfig | None 
     validate_tree((params, scenario))
     progress, cfg = cfg.progress, dataclasses.replace(cfg, progress=False)  # host-side only
     params, scenario, cfg = _float_leaves_as_arrays(params, scenario, cfg)
-    bar = RetrievalProgress(scenario.name, float(params.L_initial), float(params.L_final),
-                            enabled=progress)  # fmt: skip
+    bar = RetrievalProgress(
+        scenario.name, float(params.L_initial), float(params.L_final), enabled=progress
+    )
     with bar:
 
         def report(carry: Carry):
             if progress:
                 y = np.asarray(carry.y)
-                bar.update(float(params.L_initial) * math.exp(y[ETA]), float(y[TIME]),
-                           int(carry.num_steps))  # fmt: skip
+                bar.update(
+                    float(params.L_initial) * math.exp(y[ETA]), float(y[TIME]), int(carry.num_steps)
+                )
 
         status, summary, hist, y_end, stats = _solve_in_segments(params, scenario, cfg, report)
         bar.close(Status(int(status)).name.lower())
@@ -640,14 +675,22 @@ def stack(trees):
         raise ValueError("stack needs at least one tree, got an empty sequence")
     structures = {jax.tree.structure(t) for t in trees}
     if len(structures) > 1:
-        raise ValueError("stack: the trees differ in structure (types, static fields or "
-                         "which fields are set); stack only variants of one object")
+        raise ValueError(
+            "stack: the trees differ in structure (types, static fields or "
+            "which fields are set); stack only variants of one object"
+        )
     return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
 
 
-def simulate_batch(params: Params, scenario: Scenario, *, batch_params: bool = True,
-                   batch_scenario: bool = False, config: SolverConfig | None = None,
-                   **overrides) -> Result:  # fmt: skip
+def simulate_batch(
+    params: Params,
+    scenario: Scenario,
+    *,
+    batch_params: bool = True,
+    batch_scenario: bool = False,
+    config: SolverConfig | None = None,
+    **overrides,
+) -> Result:
     """`simulate` under `jax.vmap`: every array leaf of the batched pytree(s) carries a
     leading batch axis (build them with `stack`).  Each member gets its own status;
     a failing member never raises or spoils the others (adaptive steps run in lockstep,
@@ -660,16 +703,20 @@ def simulate_batch(params: Params, scenario: Scenario, *, batch_params: bool = T
     _check_types(params, scenario)
     cfg = _config(config, overrides)
     sizes = {}
-    for name, tree, batched in (("params", params, batch_params),
-                                ("scenario", scenario, batch_scenario)):  # fmt: skip
+    for name, tree, batched in (
+        ("params", params, batch_params),
+        ("scenario", scenario, batch_scenario),
+    ):
         if batched:
             sizes[name] = _batch_size(name, tree)
     if len(set(sizes.values())) > 1:
-        raise ValueError("batch sizes differ: " + ", ".join(f"{k} has {v} members"
-                                                            for k, v in sizes.items()))
+        raise ValueError(
+            "batch sizes differ: " + ", ".join(f"{k} has {v} members" for k, v in sizes.items())
+        )
     if not sizes:
-        raise ValueError("simulate_batch: batch params or scenario (or both); for one "
-                         "retrieval use simulate")  # fmt: skip
+        raise ValueError(
+            "simulate_batch: batch params or scenario (or both); for one retrieval use simulate"
+        )
     validate_tree((params, scenario))
     cfg = dataclasses.replace(cfg, progress=False)
     params, scenario, cfg = _float_leaves_as_arrays(params, scenario, cfg)
@@ -700,13 +747,17 @@ def _leading_shapes(tree):
 def _check_unbatched(params: Params, scenario: Scenario):
     for path, shape in _leading_shapes(params).items():
         if shape != ():
-            raise ValueError(f"params{path} has shape {shape}: these params are a batch "
-                             f"(of {shape[0]}); use simulate_batch for batches")  # fmt: skip
+            raise ValueError(
+                f"params{path} has shape {shape}: these params are a batch "
+                f"(of {shape[0]}); use simulate_batch for batches"
+            )
     for name in ("q0", "qd0"):
         shape = np.shape(getattr(scenario, name))
         if shape != (8,):
-            raise ValueError(f"scenario.{name} has shape {shape}, not (8,): this scenario "
-                             f"is a batch; use simulate_batch(..., batch_scenario=True)")
+            raise ValueError(
+                f"scenario.{name} has shape {shape}, not (8,): this scenario "
+                f"is a batch; use simulate_batch(..., batch_scenario=True)"
+            )
 
 
 def _batch_size(name: str, tree) -> int:
@@ -720,8 +771,10 @@ def _batch_size(name: str, tree) -> int:
     sizes = {v[0] for v in shapes.values() if len(v) >= 1}
     if not sizes or any(len(v) == 0 for v in shapes.values()):
         unbatched = [k for k, v in shapes.items() if len(v) == 0]
-        raise ValueError(f"{name} is not batched ({name}{unbatched[0] if unbatched else ''} "
-                         f"has no leading batch axis); build the batch with tether_jax.stack")
+        raise ValueError(
+            f"{name} is not batched ({name}{unbatched[0] if unbatched else ''} "
+            f"has no leading batch axis); build the batch with tether_jax.stack"
+        )
     if len(sizes) > 1:
         raise ValueError(f"{name}: its leaves have different batch sizes {sorted(sizes)}")
     return sizes.pop()
@@ -740,6 +793,7 @@ _BATCHED: dict = {}
 def _float_leaves_as_arrays(*trees):
     """Python-float leaves -> float64 arrays: `eqx.filter_jit` treats Python floats as
     static, so without this every new parameter value, gain or tolerance recompiles."""
+
     def conv(x):
         return jnp.asarray(x, dtype=jnp.float64) if isinstance(x, float) else x
 

@@ -8,11 +8,23 @@ from pathlib import Path
 import numpy as np
 
 HISTORY_UNITS = {
-    "theta": "rad", "t": "s", "L": "m", "alpha_minus_pi": "rad", "gamma": "rad",
-    "A1": "-", "A2": "-", "B1": "-", "B2": "-", "C1": "-", "C2": "-",
-    "T_alpha": "N", "T_gamma": "N", "T_c": "N", "tension_shuttle": "N",
+    "theta": "rad",
+    "t": "s",
+    "L": "m",
+    "alpha_minus_pi": "rad",
+    "gamma": "rad",
+    "A1": "-",
+    "A2": "-",
+    "B1": "-",
+    "B2": "-",
+    "C1": "-",
+    "C2": "-",
+    "T_alpha": "N",
+    "T_gamma": "N",
+    "T_c": "N",
+    "tension_shuttle": "N",
     "tension_subsatellite": "N",
-}  # fmt: skip
+}
 
 
 def write_json(obj, path) -> Path:

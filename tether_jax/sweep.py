@@ -182,8 +182,9 @@ class _Dist:
 
     def _check_mode(self, where):
         if self.mode not in MODES:
-            raise SweepSpecError(f"{where}: mode must be one of {', '.join(MODES)}, "
-                                 f"got {self.mode!r}")  # fmt: skip
+            raise SweepSpecError(
+                f"{where}: mode must be one of {', '.join(MODES)}, got {self.mode!r}"
+            )
 
     def _center(self, where, name, v):
         if v is not None:
@@ -237,8 +238,9 @@ class Uniform(_Dist):
         for k in ("low", "high"):
             object.__setattr__(self, k, _number(where, k, getattr(self, k)))
         if not self.low < self.high:
-            raise SweepSpecError(f"{where}: low must be < high, got low={self.low!r}, "
-                                 f"high={self.high!r}")  # fmt: skip
+            raise SweepSpecError(
+                f"{where}: low must be < high, got low={self.low!r}, high={self.high!r}"
+            )
 
     def quantile(self, u):
         return self.low + (self.high - self.low) * u
@@ -256,8 +258,9 @@ class LogNormal(_Dist):
     def check(self, where):
         self._check_mode(where)
         object.__setattr__(self, "sigma", _number(where, "sigma", self.sigma))
-        object.__setattr__(self, "median", _number(where, "median", self.median,
-                                                   required=self.mode != "scale"))  # fmt: skip
+        object.__setattr__(
+            self, "median", _number(where, "median", self.median, required=self.mode != "scale")
+        )
         if self.sigma < 0:
             raise SweepSpecError(f"{where}: sigma must be >= 0, got {self.sigma!r}")
         if self.median is not None and not self.median > 0:
@@ -287,12 +290,14 @@ class TruncNormal(_Dist):
         if not self.std > 0:
             raise SweepSpecError(f"{where}: std must be > 0, got {self.std!r}")
         if not self.low < self.high:
-            raise SweepSpecError(f"{where}: low must be < high, got low={self.low!r}, "
-                                 f"high={self.high!r}")  # fmt: skip
+            raise SweepSpecError(
+                f"{where}: low must be < high, got low={self.low!r}, high={self.high!r}"
+            )
         lo, hi = self._bounds()
         if not _std_normal_cdf(hi) - _std_normal_cdf(lo) > 0:
-            raise SweepSpecError(f"{where}: [low, high] holds no probability mass "
-                                 f"(more than ~38 std from the mean)")  # fmt: skip
+            raise SweepSpecError(
+                f"{where}: [low, high] holds no probability mass (more than ~38 std from the mean)"
+            )
 
     def _bounds(self):
         m = self._center("", "mean", self.mean)
@@ -362,21 +367,23 @@ def distribution_from_dict(table: Mapping, where: str = "dispersion") -> Distrib
         raise SweepSpecError(f"{where}: must be a table with a 'dist' key, got {table!r}")
     kind = table.get("dist")
     if not isinstance(kind, str) or kind not in DISTRIBUTIONS:
-        raise SweepSpecError(f"{where}: dist must be one of {', '.join(DISTRIBUTIONS)}, "
-                             f"got {kind!r}")  # fmt: skip
+        raise SweepSpecError(
+            f"{where}: dist must be one of {', '.join(DISTRIBUTIONS)}, got {kind!r}"
+        )
     cls = DISTRIBUTIONS[kind]
     allowed = set(cls.keys) | {"mode", "dist"}
     unknown = [k for k in table if k not in allowed]
     if unknown:
-        raise SweepSpecError(f"{where}: unknown key(s) {', '.join(map(repr, unknown))} for "
-                             f"{kind} (expected: {', '.join(cls.keys)}, mode)")  # fmt: skip
+        raise SweepSpecError(
+            f"{where}: unknown key(s) {', '.join(map(repr, unknown))} for "
+            f"{kind} (expected: {', '.join(cls.keys)}, mode)"
+        )
     kw = {k: v for k, v in table.items() if k != "dist"}
     try:
         d = cls(**kw)
     except TypeError as e:  # a required key missing
         missing = [k for k in cls.keys if k not in kw and _required(cls, k)]
-        raise SweepSpecError(f"{where}: missing {', '.join(map(repr, missing))} for {kind}") \
-            from e  # fmt: skip
+        raise SweepSpecError(f"{where}: missing {', '.join(map(repr, missing))} for {kind}") from e
     return d
 
 
@@ -434,13 +441,16 @@ def resolve_field(path: str, inputs) -> Target:
         raise SweepSpecError(f"field names must be non-empty strings, got {path!r}")
     head, *rest = path.split(".")
     if head not in _ROOTS:
-        raise SweepSpecError(f"unknown field {path!r}: the first part must be one of "
-                             f"{', '.join(_ROOTS)}")  # fmt: skip
+        raise SweepSpecError(
+            f"unknown field {path!r}: the first part must be one of {', '.join(_ROOTS)}"
+        )
     root, prefix = _ROOTS[head]
     if head in ("q0", "qd0"):
         if len(rest) != 1 or rest[0] not in COORDINATES:
-            raise SweepSpecError(f"unknown field {path!r}: {head} entries are "
-                                 f"{', '.join(f'{head}.{c}' for c in COORDINATES)}")  # fmt: skip
+            raise SweepSpecError(
+                f"unknown field {path!r}: {head} entries are "
+                f"{', '.join(f'{head}.{c}' for c in COORDINATES)}"
+            )
         return Target(path, root, prefix, COORDINATES.index(rest[0]))
     if not rest:
         raise SweepSpecError(f"field {path!r} names a structure; name one of its fields")
@@ -459,13 +469,16 @@ def resolve_field(path: str, inputs) -> Target:
                 f"{name!r}; its fields: {', '.join(_fields_of(obj))}"
             )
         if fields[name].metadata.get("static", False):
-            raise SweepSpecError(f"field {path!r} is structural (static) and cannot be "
-                                 f"swept or set")  # fmt: skip
+            raise SweepSpecError(
+                f"field {path!r} is structural (static) and cannot be swept or set"
+            )
         obj = getattr(obj, name)
         attrs.append(name)
     if dataclasses.is_dataclass(obj):
-        raise SweepSpecError(f"field {path!r} is a {type(obj).__name__}; name one of its "
-                             f"fields: {', '.join(_fields_of(obj))}")  # fmt: skip
+        raise SweepSpecError(
+            f"field {path!r} is a {type(obj).__name__}; name one of its "
+            f"fields: {', '.join(_fields_of(obj))}"
+        )
     a = np.asarray(obj) if obj is not None else None
     if a is None or a.ndim != 0 or a.dtype.kind != "f":
         raise SweepSpecError(f"field {path!r} is not a real scalar (got {obj!r})")
@@ -489,24 +502,31 @@ class SolverSpec:
 
     def check(self, where="solver"):
         if self.name not in SOLVERS:
-            raise SweepSpecError(f"{where}: name must be one of {', '.join(SOLVERS)}, "
-                                 f"got {self.name!r}")  # fmt: skip
+            raise SweepSpecError(
+                f"{where}: name must be one of {', '.join(SOLVERS)}, got {self.name!r}"
+            )
         for k in ("rtol", "atol", "t1_factor"):
             v = _number(where, k, getattr(self, k))
             if not v > 0:
                 raise SweepSpecError(f"{where}: {k} must be > 0, got {v!r}")
             object.__setattr__(self, k, v)
-        object.__setattr__(self, "max_steps", _integer(where, "max_steps", self.max_steps,
-                                                       minimum=1))  # fmt: skip
+        object.__setattr__(
+            self, "max_steps", _integer(where, "max_steps", self.max_steps, minimum=1)
+        )
         object.__setattr__(self, "n_save", _integer(where, "n_save", self.n_save, minimum=2))
 
     def config(self) -> SolverConfig:
         import diffrax
 
         solver = {"dopri8": diffrax.Dopri8, "dopri5": diffrax.Dopri5, "tsit5": diffrax.Tsit5}
-        return SolverConfig(solver=solver[self.name](), rtol=self.rtol, atol=self.atol,
-                            max_steps=self.max_steps, n_save=self.n_save,
-                            t1_factor=self.t1_factor)  # fmt: skip
+        return SolverConfig(
+            solver=solver[self.name](),
+            rtol=self.rtol,
+            atol=self.atol,
+            max_steps=self.max_steps,
+            n_save=self.n_save,
+            t1_factor=self.t1_factor,
+        )
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -536,10 +556,11 @@ class SweepSpec:
 
     def __post_init__(self):
         if self.scenario not in SCENARIOS:
-            raise SweepSpecError(f"unknown scenario {self.scenario!r}; known scenarios: "
-                                 f"{', '.join(sorted(SCENARIOS))}")  # fmt: skip
-        object.__setattr__(self, "samples", _integer("spec", "samples", self.samples,
-                                                     minimum=1))  # fmt: skip
+            raise SweepSpecError(
+                f"unknown scenario {self.scenario!r}; known scenarios: "
+                f"{', '.join(sorted(SCENARIOS))}"
+            )
+        object.__setattr__(self, "samples", _integer("spec", "samples", self.samples, minimum=1))
         object.__setattr__(self, "seed", _integer("spec", "seed", self.seed, minimum=0))
         object.__setattr__(self, "chunk", _integer("spec", "chunk", self.chunk, minimum=1))
         if not isinstance(self.solver, SolverSpec):
@@ -550,8 +571,7 @@ class SweepSpec:
                 raise SweepSpecError(f"spec: '{name}' must be a table (mapping)")
         for k, v in self.options.items():
             if not isinstance(v, bool | int | float | str):
-                raise SweepSpecError(f"options.{k}: must be a boolean, number or string, "
-                                     f"got {v!r}")  # fmt: skip
+                raise SweepSpecError(f"options.{k}: must be a boolean, number or string, got {v!r}")
         object.__setattr__(self, "options", dict(self.options))
         preset = _preset(self.scenario, self.options)
         fixed = {}
@@ -613,8 +633,9 @@ class SweepSpec:
             raise SweepSpecError("a sweep spec must be a table")
         unknown = [k for k in d if k not in _SPEC_KEYS]
         if unknown:
-            raise SweepSpecError(f"unknown key(s) {', '.join(map(repr, unknown))}; "
-                                 f"expected: {', '.join(_SPEC_KEYS)}")  # fmt: skip
+            raise SweepSpecError(
+                f"unknown key(s) {', '.join(map(repr, unknown))}; expected: {', '.join(_SPEC_KEYS)}"
+            )
         for k in ("scenario", "samples", "seed"):
             if k not in d:
                 raise SweepSpecError(f"missing required key '{k}'")
@@ -638,9 +659,12 @@ class SweepSpec:
             set=_flatten(d.get("set", {}), "set", leaf=lambda v: not isinstance(v, Mapping)),
             options=options,
             solver=SolverSpec(**solver),
-            dispersions=_flatten(d.get("dispersions", {}), "dispersions",
-                                 leaf=lambda v: isinstance(v, Mapping) and "dist" in v),
-        )  # fmt: skip
+            dispersions=_flatten(
+                d.get("dispersions", {}),
+                "dispersions",
+                leaf=lambda v: isinstance(v, Mapping) and "dist" in v,
+            ),
+        )
 
 
 def _flatten(table, where, leaf, prefix="") -> dict:
@@ -661,8 +685,7 @@ def _flatten(table, where, leaf, prefix="") -> dict:
                     raise SweepSpecError(f"{where}: field {p!r} given twice")
                 out[p] = x
         else:
-            raise SweepSpecError(f"{where}.{path!r}: must be a table with a 'dist' key, "
-                                 f"got {v!r}")  # fmt: skip
+            raise SweepSpecError(f"{where}.{path!r}: must be a table with a 'dist' key, got {v!r}")
     return out
 
 
@@ -799,8 +822,12 @@ def _uniforms(seed: int, field_name: str, indices: np.ndarray) -> np.ndarray:
 
 def grid_size(spec: SweepSpec) -> int:
     """Number of points of the Cartesian product of the grid fields (1 if none)."""
-    return int(np.prod([len(d.points()) for d in spec.dispersions.values()
-                        if isinstance(d, Grid)], dtype=np.int64))  # fmt: skip
+    return int(
+        np.prod(
+            [len(d.points()) for d in spec.dispersions.values() if isinstance(d, Grid)],
+            dtype=np.int64,
+        )
+    )
 
 
 def draw(spec: SweepSpec, indices) -> dict[str, np.ndarray]:
@@ -926,8 +953,7 @@ def _runner(solver: SolverSpec, devices: tuple):
     cfg = solver.config()
 
     def local(params, scenario):
-        r = simulate_batch(params, scenario, batch_params=True, batch_scenario=True,
-                           config=cfg)  # fmt: skip
+        r = simulate_batch(params, scenario, batch_params=True, batch_scenario=True, config=cfg)
         return jax.tree.map(np.asarray, (r.status, r.summary, r.stats))
 
     if len(devices) == 1:
@@ -947,9 +973,10 @@ def _runner(solver: SolverSpec, devices: tuple):
                     outs[i] = e
 
             # daemon threads: an aborted sweep (second Ctrl-C) does not wait for them
-            threads = [threading.Thread(target=work, args=(i,), daemon=True,
-                                        name=f"tether-jax-device-{i}")
-                       for i in range(len(devices))]  # fmt: skip
+            threads = [
+                threading.Thread(target=work, args=(i,), daemon=True, name=f"tether-jax-device-{i}")
+                for i in range(len(devices))
+            ]
             for t in threads:
                 t.start()
             for t in threads:
@@ -968,15 +995,27 @@ def _rows(tree, rows):
 
 
 SUMMARY_UNITS = {
-    "retrieval_time_s": "s", "retrieval_angle_rad": "rad", "orbits": "-",
-    "final_length_m": "m", "impulse_alpha_Ns": "N s", "impulse_gamma_Ns": "N s",
-    "impulse_c_Ns": "N s", "impulse_total_Ns": "N s", "min_tension_N": "N",
-    "min_tension_length_m": "m", "min_tension_below_3km_N": "N",
-    "mean_tension_below_3km_N": "N", "slack_length_m": "m",
-    "max_abs_alpha_minus_pi_rad": "rad", "max_abs_gamma_rad": "rad",
-    "max_A_amplitude": "-", "max_B_amplitude": "-", "final_abs_alpha_minus_pi_rad": "rad",
-    "final_abs_gamma_rad": "rad", "final_rate_norm": "1/rad",
-}  # fmt: skip
+    "retrieval_time_s": "s",
+    "retrieval_angle_rad": "rad",
+    "orbits": "-",
+    "final_length_m": "m",
+    "impulse_alpha_Ns": "N s",
+    "impulse_gamma_Ns": "N s",
+    "impulse_c_Ns": "N s",
+    "impulse_total_Ns": "N s",
+    "min_tension_N": "N",
+    "min_tension_length_m": "m",
+    "min_tension_below_3km_N": "N",
+    "mean_tension_below_3km_N": "N",
+    "slack_length_m": "m",
+    "max_abs_alpha_minus_pi_rad": "rad",
+    "max_abs_gamma_rad": "rad",
+    "max_A_amplitude": "-",
+    "max_B_amplitude": "-",
+    "final_abs_alpha_minus_pi_rad": "rad",
+    "final_abs_gamma_rad": "rad",
+    "final_rate_norm": "1/rad",
+}
 STEP_COLUMNS = ("num_steps", "num_accepted_steps", "num_rejected_steps")
 
 
@@ -1077,9 +1116,15 @@ def _bytes(n: float) -> str:
     raise AssertionError("unreachable")
 
 
-def check_chunk_memory(chunk: int, solver: SolverSpec, *, rows: int | None = None,
-                       available: tuple[int, str] | None = None,
-                       fraction: float = MEMORY_FRACTION, where: str = "") -> int:  # fmt: skip
+def check_chunk_memory(
+    chunk: int,
+    solver: SolverSpec,
+    *,
+    rows: int | None = None,
+    available: tuple[int, str] | None = None,
+    fraction: float = MEMORY_FRACTION,
+    where: str = "",
+) -> int:
     """Raise `ChunkMemoryError` when a chunk of `rows` members (the padded batch; default
     `devices_for(chunk)`) would need more than `fraction` of the available memory
     (default `available_memory()`) by `estimate_sample_bytes`.  Returns the estimate
@@ -1137,8 +1182,9 @@ def _columns(batch: Batch, status, summary, stats) -> dict:
     return cols
 
 
-def run_samples(spec: SweepSpec, indices=None, *, chunk: int | None = None,
-                progress: bool = False) -> dict:  # fmt: skip
+def run_samples(
+    spec: SweepSpec, indices=None, *, chunk: int | None = None, progress: bool = False
+) -> dict:
     """Simulate samples (default: all `spec.samples`) in chunks, in memory (no store).
     Returns the concatenated columns of `run_chunk`."""
     indices = np.arange(spec.samples) if indices is None else _indices(indices)
@@ -1156,8 +1202,13 @@ def run_samples(spec: SweepSpec, indices=None, *, chunk: int | None = None,
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
-_SHORT = {"reached_final_length": "ok", "slack": "slack", "solver_failure": "failed",
-          "incomplete": "incomplete", "invalid_input": "invalid"}  # fmt: skip
+_SHORT = {
+    "reached_final_length": "ok",
+    "slack": "slack",
+    "solver_failure": "failed",
+    "incomplete": "incomplete",
+    "invalid_input": "invalid",
+}
 
 
 def _progress(total, initial, enabled, name):
@@ -1183,8 +1234,11 @@ class _StopRequest:
         if self.requested:
             raise KeyboardInterrupt
         self.requested = True
-        print("\ntether-jax: stopping after the chunk in flight is committed "
-              "(Ctrl-C again to abort it)", file=sys.stderr)  # fmt: skip
+        print(
+            "\ntether-jax: stopping after the chunk in flight is committed "
+            "(Ctrl-C again to abort it)",
+            file=sys.stderr,
+        )
 
     def restore(self):
         if self._old is not None:
@@ -1239,8 +1293,9 @@ class SweepRun:
         )
 
 
-def with_overrides(spec: SweepSpec, *, samples: int | None = None,
-                   chunk: int | None = None) -> SweepSpec:  # fmt: skip
+def with_overrides(
+    spec: SweepSpec, *, samples: int | None = None, chunk: int | None = None
+) -> SweepSpec:
     """`spec` with `samples`/`chunk` replaced where given (validated)."""
     changes = {k: v for k, v in (("samples", samples), ("chunk", chunk)) if v is not None}
     if not changes:
@@ -1267,9 +1322,15 @@ def count_statuses(counts: dict[str, int], status) -> None:
         counts[SampleStatus(int(st)).name.lower()] += 1
 
 
-def run_sweep(spec: SweepSpec, out, *, samples: int | None = None, chunk: int | None = None,
-              progress: bool = True,
-              on_chunk: Callable[[dict], None] | None = None) -> SweepRun:  # fmt: skip
+def run_sweep(
+    spec: SweepSpec,
+    out,
+    *,
+    samples: int | None = None,
+    chunk: int | None = None,
+    progress: bool = True,
+    on_chunk: Callable[[dict], None] | None = None,
+) -> SweepRun:
     """Run (or resume) a sweep into the store at `out`.
 
     Everything is validated before any compute: the spec (and the `samples`/`chunk`
@@ -1295,8 +1356,7 @@ def run_sweep(spec: SweepSpec, out, *, samples: int | None = None, chunk: int | 
         done = store.done_samples()
         todo = todo_samples(spec, done)
         counts = status_counts()
-        bar = _progress(spec.samples, int(np.sum(done < spec.samples)), progress,
-                        spec.scenario)  # fmt: skip
+        bar = _progress(spec.samples, int(np.sum(done < spec.samples)), progress, spec.scenario)
         seconds, n_chunks = 0.0, 0
         stop = _StopRequest()
         try:
@@ -1313,17 +1373,31 @@ def run_sweep(spec: SweepSpec, out, *, samples: int | None = None, chunk: int | 
                 bar.note(_counts_note(counts))
                 bar.update(len(idx))
                 if on_chunk is not None:
-                    on_chunk({"part": name, "samples": idx, "done": len(done) + s + len(idx),
-                              "total": spec.samples})  # fmt: skip
+                    on_chunk(
+                        {
+                            "part": name,
+                            "samples": idx,
+                            "done": len(done) + s + len(idx),
+                            "total": spec.samples,
+                        }
+                    )
                 if stop.requested and s + size < len(todo):
                     raise KeyboardInterrupt
         finally:
             stop.restore()
             bar.close()
-        return SweepRun(path=store.path, samples=store.n_rows, done_before=len(done),
-                        computed=int(sum(counts.values())), chunks=n_chunks,
-                        seconds=seconds, status_counts=counts, devices=len(devices),
-                        chunk=size, invalid=store.invalid_rows(),
-                        repaired=list(store.repaired))  # fmt: skip
+        return SweepRun(
+            path=store.path,
+            samples=store.n_rows,
+            done_before=len(done),
+            computed=int(sum(counts.values())),
+            chunks=n_chunks,
+            seconds=seconds,
+            status_counts=counts,
+            devices=len(devices),
+            chunk=size,
+            invalid=store.invalid_rows(),
+            repaired=list(store.repaired),
+        )
     finally:
         store.close()

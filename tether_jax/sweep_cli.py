@@ -28,8 +28,9 @@ def _run(spec, out, args):
     from . import sweep
 
     if args.cluster is None:
-        return sweep.run_sweep(spec, out, samples=args.samples, chunk=args.chunk,
-                               progress=args.progress)  # fmt: skip
+        return sweep.run_sweep(
+            spec, out, samples=args.samples, chunk=args.chunk, progress=args.progress
+        )
     from . import sweep_cluster
 
     if args.cluster == sweep_cluster.LOCAL:  # the workers share this machine's memory
@@ -37,8 +38,9 @@ def _run(spec, out, args):
         sweep.check_chunk_memory(s.chunk, s.solver, rows=max(s.chunk, 2))
     try:
         with sweep_cluster.connect(args.cluster) as client:
-            return sweep_cluster.run_sweep_cluster(spec, out, client, samples=args.samples,
-                                                   chunk=args.chunk, progress=args.progress)
+            return sweep_cluster.run_sweep_cluster(
+                spec, out, client, samples=args.samples, chunk=args.chunk, progress=args.progress
+            )
     except sweep_cluster.ChunkFailedError as e:  # a runtime failure, not bad input
         print(f"tether-jax: error: {e}", file=sys.stderr)
         return None
@@ -46,17 +48,21 @@ def _run(spec, out, args):
 
 def cmd_sweep(args) -> int:
     if args.cluster is not None and args.cpu_devices is not None:
-        raise ValueError("--cpu-devices applies to the embedded run; with --cluster each "
-                         "worker uses its own devices")  # fmt: skip
+        raise ValueError(
+            "--cpu-devices applies to the embedded run; with --cluster each "
+            "worker uses its own devices"
+        )
     if args.cpu_devices is not None:
         import jax
 
         try:
             jax.config.update("jax_num_cpu_devices", args.cpu_devices)
         except RuntimeError:
-            raise ValueError("--cpu-devices must be given before JAX starts; set "
-                             "XLA_FLAGS=--xla_force_host_platform_device_count=N "
-                             "instead") from None  # fmt: skip
+            raise ValueError(
+                "--cpu-devices must be given before JAX starts; set "
+                "XLA_FLAGS=--xla_force_host_platform_device_count=N "
+                "instead"
+            ) from None
     from .sweep import load_spec
 
     spec = load_spec(args.spec)
@@ -64,8 +70,11 @@ def cmd_sweep(args) -> int:
     try:
         run = _run(spec, out, args)
     except KeyboardInterrupt:
-        print(f"tether-jax: sweep interrupted; committed chunks are kept in {out}/ and "
-              f"the same command resumes", file=sys.stderr)  # fmt: skip
+        print(
+            f"tether-jax: sweep interrupted; committed chunks are kept in {out}/ and "
+            f"the same command resumes",
+            file=sys.stderr,
+        )
         raise
     if run is None:  # a chunk failed on the cluster (reported)
         return 1
@@ -117,15 +126,24 @@ def cmd_report(args) -> int:
     if warning is not None:
         print(f"tether-jax: warning: {args.results}: {warning}", file=sys.stderr)
     if args.json:
-        print(json.dumps({"report": str(path), "samples": stats["samples"],
-                          "p_slack": stats["p_slack"],
-                          "impulse_total_Ns_median": q.get("q50"),
-                          "invalid_fraction": stats["invalid_fraction"]}))  # fmt: skip
+        print(
+            json.dumps(
+                {
+                    "report": str(path),
+                    "samples": stats["samples"],
+                    "p_slack": stats["p_slack"],
+                    "impulse_total_Ns_median": q.get("q50"),
+                    "invalid_fraction": stats["invalid_fraction"],
+                }
+            )
+        )
     else:
         lo, hi = stats["p_slack_ci95"]
         med = "n/a (none reached)" if "q50" not in q else f"{q['q50']:.5g} N s"
-        print(f"{stats['samples']} samples; P(slack) = {stats['p_slack']:.4g} "
-              f"[{lo:.3g}, {hi:.3g}]; median total impulse (reached) {med}")  # fmt: skip
+        print(
+            f"{stats['samples']} samples; P(slack) = {stats['p_slack']:.4g} "
+            f"[{lo:.3g}, {hi:.3g}]; median total impulse (reached) {med}"
+        )
         print(f"  wrote {path} (+ PNGs, summary.json)")
     return 0
 

@@ -69,8 +69,10 @@ def import_distributed():
     try:
         import distributed
     except ImportError:
-        raise ClusterError(f"--cluster needs dask[distributed], which is not installed; "
-                           f"install the '{EXTRA}' extra: {INSTALL_HINT}") from None  # fmt: skip
+        raise ClusterError(
+            f"--cluster needs dask[distributed], which is not installed; "
+            f"install the '{EXTRA}' extra: {INSTALL_HINT}"
+        ) from None
     return distributed
 
 
@@ -78,11 +80,19 @@ def worker_env(environ: Mapping[str, str]) -> dict[str, str]:
     """Environment of the `local` cluster's worker processes: one XLA device each (a
     forced host device count in XLA_FLAGS is dropped), one BLAS/OpenMP thread, and no
     preallocation of an accelerator's memory by each of several processes."""
-    flags = [f for f in environ.get("XLA_FLAGS", "").split()
-             if not f.startswith("--xla_force_host_platform_device_count")]  # fmt: skip
-    return {"XLA_FLAGS": " ".join(flags), "JAX_NUM_CPU_DEVICES": "1",
-            "XLA_PYTHON_CLIENT_PREALLOCATE": "false", "OMP_NUM_THREADS": "1",
-            "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}  # fmt: skip
+    flags = [
+        f
+        for f in environ.get("XLA_FLAGS", "").split()
+        if not f.startswith("--xla_force_host_platform_device_count")
+    ]
+    return {
+        "XLA_FLAGS": " ".join(flags),
+        "JAX_NUM_CPU_DEVICES": "1",
+        "XLA_PYTHON_CLIENT_PREALLOCATE": "false",
+        "OMP_NUM_THREADS": "1",
+        "MKL_NUM_THREADS": "1",
+        "OPENBLAS_NUM_THREADS": "1",
+    }
 
 
 def cpu_share(cpus: Sequence[int], index: int, n_workers: int) -> list[int]:
@@ -123,14 +133,19 @@ def start_local_cluster(n_workers: int = LOCAL_WORKERS):
     """A `LocalCluster` of `n_workers` worker processes with one thread each (one task,
     hence one chunk, at a time) and the environment `worker_env`."""
     distributed = import_distributed()
-    return distributed.LocalCluster(n_workers=n_workers, threads_per_worker=1,
-                                    processes=True, env=worker_env(os.environ),
-                                    dashboard_address=None)  # fmt: skip
+    return distributed.LocalCluster(
+        n_workers=n_workers,
+        threads_per_worker=1,
+        processes=True,
+        env=worker_env(os.environ),
+        dashboard_address=None,
+    )
 
 
 @contextlib.contextmanager
-def connect(address: str, *, n_workers: int = LOCAL_WORKERS,
-            timeout: float = WORKER_TIMEOUT_S) -> Iterator:  # fmt: skip
+def connect(
+    address: str, *, n_workers: int = LOCAL_WORKERS, timeout: float = WORKER_TIMEOUT_S
+) -> Iterator:
     """A `distributed.Client`: `"local"` starts (and finally closes) a `LocalCluster` of
     `n_workers` processes pinned to their share of the CPUs (`PinCores`); anything else
     is a scheduler address (`tcp://host:8786`, a scheduler file's address, ...), whose
@@ -149,8 +164,9 @@ def connect(address: str, *, n_workers: int = LOCAL_WORKERS,
     try:
         client = distributed.Client(address, timeout=timeout)
     except (OSError, TimeoutError, ValueError) as e:
-        raise ClusterError(f"cannot connect to the Dask scheduler at {address!r}: "
-                           f"{type(e).__name__}: {e}") from None  # fmt: skip
+        raise ClusterError(
+            f"cannot connect to the Dask scheduler at {address!r}: {type(e).__name__}: {e}"
+        ) from None
     try:
         yield client
     finally:
@@ -179,10 +195,16 @@ def worker_info(chunk: int) -> dict:
     import jax
 
     devices, rows = sweep.devices_for(chunk)
-    return {"versions": package_versions(), "x64": bool(jax.config.jax_enable_x64),
-            "devices": len(devices), "platform": devices[0].platform, "rows": rows,
-            "cpus": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
-            "memory": sweep.available_memory(), "pid": os.getpid()}  # fmt: skip
+    return {
+        "versions": package_versions(),
+        "x64": bool(jax.config.jax_enable_x64),
+        "devices": len(devices),
+        "platform": devices[0].platform,
+        "rows": rows,
+        "cpus": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
+        "memory": sweep.available_memory(),
+        "pid": os.getpid(),
+    }
 
 
 @functools.lru_cache(maxsize=4)
@@ -191,8 +213,9 @@ def _worker_spec(spec_json: str) -> tuple[SweepSpec, tuple]:
     return spec, sweep.base_inputs(spec)
 
 
-def compute_chunk(spec_json: str, spec_hash: str, indices: np.ndarray,
-                  size: int) -> tuple[dict, float]:  # fmt: skip
+def compute_chunk(
+    spec_json: str, spec_hash: str, indices: np.ndarray, size: int
+) -> tuple[dict, float]:
     """The Dask task: `sweep.run_chunk` of the samples `indices` as one padded batch of
     `size` rows.  Returns (columns, seconds).  The spec travels as JSON (its `to_dict`)
     and is rebuilt, validated and checked against `spec_hash` on the worker."""
@@ -227,28 +250,36 @@ def check_workers(client, spec: SweepSpec, *, timeout: float = WORKER_TIMEOUT_S)
     try:
         client.wait_for_workers(1, timeout=timeout)
     except TimeoutError:
-        raise ClusterError(f"no Dask worker joined the scheduler within {timeout:g} s") \
-            from None  # fmt: skip
+        raise ClusterError(f"no Dask worker joined the scheduler within {timeout:g} s") from None
     try:
         infos = client.run(worker_info, spec.chunk)
     except Exception as e:  # noqa: BLE001 - e.g. ModuleNotFoundError on the workers
-        raise ClusterError(f"the Dask workers cannot run tether_jax: {type(e).__name__}: "
-                           f"{e}") from None  # fmt: skip
+        raise ClusterError(
+            f"the Dask workers cannot run tether_jax: {type(e).__name__}: {e}"
+        ) from None
     mine = package_versions()
     limits = {a: w.get("memory_limit") for a, w in client.scheduler_info()["workers"].items()}
     for addr, info in infos.items():
-        diff = [f"{k} {v} (here {mine.get(k)})" for k, v in info["versions"].items()
-                if mine.get(k) != v]  # fmt: skip
+        diff = [
+            f"{k} {v} (here {mine.get(k)})" for k, v in info["versions"].items() if mine.get(k) != v
+        ]
         if diff:
-            raise ClusterError(f"worker {addr} runs other versions than this process: "
-                               f"{', '.join(diff)}; results would not be bit-identical")
+            raise ClusterError(
+                f"worker {addr} runs other versions than this process: "
+                f"{', '.join(diff)}; results would not be bit-identical"
+            )
         if not info["x64"]:
             raise ClusterError(f"worker {addr} runs JAX without float64 (jax_enable_x64)")
         avail, source = info["memory"]
         if limits.get(addr) and limits[addr] < avail:
             avail, source = limits[addr], "Dask memory_limit"
-        sweep.check_chunk_memory(spec.chunk, spec.solver, rows=info["rows"],
-                                 available=(avail, source), where=f"worker {addr}")
+        sweep.check_chunk_memory(
+            spec.chunk,
+            spec.solver,
+            rows=info["rows"],
+            available=(avail, source),
+            where=f"worker {addr}",
+        )
     return infos
 
 
@@ -294,9 +325,16 @@ def _run_chunks(client, chunks: Mapping[str, np.ndarray], submit: Callable, stop
             client.cancel(list(running.values()))
 
 
-def run_sweep_cluster(spec: SweepSpec, out, client, *, samples: int | None = None,
-                      chunk: int | None = None, progress: bool = True,
-                      on_chunk: Callable[[dict], None] | None = None) -> SweepRun:  # fmt: skip
+def run_sweep_cluster(
+    spec: SweepSpec,
+    out,
+    client,
+    *,
+    samples: int | None = None,
+    chunk: int | None = None,
+    progress: bool = True,
+    on_chunk: Callable[[dict], None] | None = None,
+) -> SweepRun:
     """Run (or resume) a sweep into the store at `out`, its chunks computed as Dask tasks
     on `client`'s cluster and committed here as they complete (in any order).
 
@@ -317,17 +355,21 @@ def run_sweep_cluster(spec: SweepSpec, out, client, *, samples: int | None = Non
     try:
         done = store.done_samples()
         token = uuid.uuid4().hex[:12]  # keys unique per run: no result reused by mistake
-        chunks = {chunk_key(int(c[0]), token): c
-                  for c in plan_chunks(sweep.todo_samples(spec, done), size)}  # fmt: skip
+        chunks = {
+            chunk_key(int(c[0]), token): c
+            for c in plan_chunks(sweep.todo_samples(spec, done), size)
+        }
         spec_json = json.dumps(spec.to_dict())
 
         def submit(key, idx):
-            return client.submit(compute_chunk, spec_json, spec.spec_hash, idx, size,
-                                 key=key, pure=False)  # fmt: skip
+            return client.submit(
+                compute_chunk, spec_json, spec.spec_hash, idx, size, key=key, pure=False
+            )
 
         counts = sweep.status_counts()
-        bar = sweep._progress(spec.samples, int(np.sum(done < spec.samples)), progress,
-                              spec.scenario)  # fmt: skip
+        bar = sweep._progress(
+            spec.samples, int(np.sum(done < spec.samples)), progress, spec.scenario
+        )
         stop = sweep._StopRequest()
         t0 = time.perf_counter()
         n_chunks = 0
@@ -353,18 +395,32 @@ def run_sweep_cluster(spec: SweepSpec, out, client, *, samples: int | None = Non
                 bar.note(sweep._counts_note(counts))
                 bar.update(len(idx))
                 if on_chunk is not None:
-                    on_chunk({"part": name, "samples": idx, "total": spec.samples,
-                              "done": len(done) + int(sum(counts.values()))})  # fmt: skip
+                    on_chunk(
+                        {
+                            "part": name,
+                            "samples": idx,
+                            "total": spec.samples,
+                            "done": len(done) + int(sum(counts.values())),
+                        }
+                    )
         finally:
             stream.close()
             stop.restore()
             bar.close()
-        return SweepRun(path=store.path, samples=store.n_rows, done_before=len(done),
-                        computed=int(sum(counts.values())), chunks=n_chunks,
-                        seconds=time.perf_counter() - t0, status_counts=counts,
-                        devices=sum(i["devices"] for i in infos.values()), chunk=size,
-                        workers=len(infos), cluster=client.scheduler.address,
-                        invalid=store.invalid_rows(),
-                        repaired=list(store.repaired))  # fmt: skip
+        return SweepRun(
+            path=store.path,
+            samples=store.n_rows,
+            done_before=len(done),
+            computed=int(sum(counts.values())),
+            chunks=n_chunks,
+            seconds=time.perf_counter() - t0,
+            status_counts=counts,
+            devices=sum(i["devices"] for i in infos.values()),
+            chunk=size,
+            workers=len(infos),
+            cluster=client.scheduler.address,
+            invalid=store.invalid_rows(),
+            repaired=list(store.repaired),
+        )
     finally:
         store.close()

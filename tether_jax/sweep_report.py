@@ -35,9 +35,12 @@ QUANTITIES = (  # column, label, unit, factor from SI
     ("max_B_amplitude", "peak in-plane amplitude |B|", "-", 1.0),
 )
 STATUS_COLORS = {
-    "reached_final_length": "tab:blue", "slack": "tab:red", "solver_failure": "black",
-    "incomplete": "tab:orange", "invalid_input": "tab:gray",
-}  # fmt: skip
+    "reached_final_length": "tab:blue",
+    "slack": "tab:red",
+    "solver_failure": "black",
+    "incomplete": "tab:orange",
+    "invalid_input": "tab:gray",
+}
 
 
 class ReportError(ValueError):
@@ -133,8 +136,13 @@ def _range(v):
     v = v[np.isfinite(v)]
     if not len(v):
         return {}
-    return {"min": float(v.min()), "median": float(np.median(v)), "max": float(v.max()),
-            "mean": float(v.mean()), "std": float(v.std())}  # fmt: skip
+    return {
+        "min": float(v.min()),
+        "median": float(np.median(v)),
+        "max": float(v.max()),
+        "mean": float(v.mean()),
+        "std": float(v.std()),
+    }
 
 
 def _rows(cols, idx, inputs, extra):
@@ -145,8 +153,11 @@ def _rows(cols, idx, inputs, extra):
             if k not in cols:
                 continue
             v = cols[k][i]
-            r[k] = None if v is None or (isinstance(v, float) and not math.isfinite(v)) else \
-                (v.item() if hasattr(v, "item") else v)  # fmt: skip
+            r[k] = (
+                None
+                if v is None or (isinstance(v, float) and not math.isfinite(v))
+                else (v.item() if hasattr(v, "item") else v)
+            )
         out.append(r)
     return out
 
@@ -159,18 +170,33 @@ def _worst_cases(cols, inputs, k):
     sim = np.flatnonzero(np.isfinite(tmin))
     slack = np.flatnonzero(status == SampleStatus.SLACK)
     slack_len = np.asarray(cols["slack_length_m"], dtype=float)
-    failed = np.flatnonzero(np.isin(status, [SampleStatus.SOLVER_FAILURE,
-                                             SampleStatus.INCOMPLETE,
-                                             SampleStatus.INVALID_INPUT]))  # fmt: skip
+    failed = np.flatnonzero(
+        np.isin(
+            status,
+            [SampleStatus.SOLVER_FAILURE, SampleStatus.INCOMPLETE, SampleStatus.INVALID_INPUT],
+        )
+    )
     return {
-        "highest_impulse": _rows(cols, reached[np.argsort(-imp[reached], kind="stable")][:k],
-                                 inputs, ["impulse_total_Ns", "retrieval_time_s"]),
-        "lowest_min_tension": _rows(cols, sim[np.argsort(tmin[sim], kind="stable")][:k],
-                                    inputs, ["min_tension_N", "min_tension_length_m"]),
-        "earliest_slack": _rows(cols, slack[np.argsort(-slack_len[slack], kind="stable")][:k],
-                                inputs, ["slack_length_m"]),
+        "highest_impulse": _rows(
+            cols,
+            reached[np.argsort(-imp[reached], kind="stable")][:k],
+            inputs,
+            ["impulse_total_Ns", "retrieval_time_s"],
+        ),
+        "lowest_min_tension": _rows(
+            cols,
+            sim[np.argsort(tmin[sim], kind="stable")][:k],
+            inputs,
+            ["min_tension_N", "min_tension_length_m"],
+        ),
+        "earliest_slack": _rows(
+            cols,
+            slack[np.argsort(-slack_len[slack], kind="stable")][:k],
+            inputs,
+            ["slack_length_m"],
+        ),
         "failed": _rows(cols, failed[:k], inputs, ["error", "num_steps", "final_length_m"]),
-    }  # fmt: skip
+    }
 
 
 # ---- plots ---------------------------------------------------------------------------
@@ -225,9 +251,12 @@ def plot_histograms(cols, path):
 def plot_impulse_vs_tension(cols, path):
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7, 5), constrained_layout=True)
-    _status_scatter(ax, np.asarray(cols["min_tension_N"], dtype=float),
-                    np.asarray(cols["impulse_total_Ns"], dtype=float),
-                    np.asarray(cols["status_name"]))  # fmt: skip
+    _status_scatter(
+        ax,
+        np.asarray(cols["min_tension_N"], dtype=float),
+        np.asarray(cols["impulse_total_Ns"], dtype=float),
+        np.asarray(cols["status_name"]),
+    )
     ax.set_xlabel("minimum tension [N]")
     ax.set_ylabel("total impulse [N s]")
     ax.axvline(0.0, color="k", lw=0.8, ls=":")
@@ -250,20 +279,33 @@ def plot_map(cols, x, y, color, path):
     ok = (status == SampleStatus.REACHED_FINAL_LENGTH) & np.isfinite(c)
     slack = (status == SampleStatus.SLACK) & np.isfinite(c)
     shown = ok | slack
-    norm = mcolors.Normalize(*(np.nanmin(c[shown]), np.nanmax(c[shown]))) if shown.any() \
-        else None  # fmt: skip
+    norm = mcolors.Normalize(*(np.nanmin(c[shown]), np.nanmax(c[shown]))) if shown.any() else None
     sc = None
     for m, marker, label in ((ok, "o", "reached"), (slack, "x", "slack")):
         if m.any():
-            sc = ax.scatter(xs[m], ys[m], c=c[m], norm=norm, cmap="viridis", s=22,
-                            marker=marker, label=f"{label} ({m.sum()})")  # fmt: skip
+            sc = ax.scatter(
+                xs[m],
+                ys[m],
+                c=c[m],
+                norm=norm,
+                cmap="viridis",
+                s=22,
+                marker=marker,
+                label=f"{label} ({m.sum()})",
+            )
     if sc is not None:
         unit = SUMMARY_UNITS.get(color, "")
         fig.colorbar(sc, ax=ax, label=f"{color} [{unit}]" if unit else color)
     rest = ~shown
     if rest.any():
-        ax.scatter(xs[rest], ys[rest], marker=".", color="tab:gray", s=20,
-                   label=f"failed/invalid/no value ({rest.sum()})")  # fmt: skip
+        ax.scatter(
+            xs[rest],
+            ys[rest],
+            marker=".",
+            color="tab:gray",
+            s=20,
+            label=f"failed/invalid/no value ({rest.sum()})",
+        )
     ax.set_xlabel(x)
     ax.set_ylabel(y)
     ax.legend(fontsize=8)
@@ -311,15 +353,17 @@ def render(stats: dict, meta: dict, figures: dict, inputs: list[str]) -> str:
         *([f"> **Warning:** {note}", ""] if (note := _invalid_note(stats)) else []),
         "## Outcomes",
         "",
-        _table(["status", "samples", "fraction"],
-               [[k, v, v / n if n else math.nan] for k, v in st.items()]),
+        _table(
+            ["status", "samples", "fraction"],
+            [[k, v, v / n if n else math.nan] for k, v in st.items()],
+        ),
         "",
         f"* P(slack) = {_fmt(stats['p_slack'])} (95 % Wilson interval {_fmt(lo)} - "
         f"{_fmt(hi)}) over {n_sim:,} simulated samples.",
         f"* P(solver failure or incomplete) = {_fmt(stats['p_failure'])} "
         f"({_fmt(flo)} - {_fmt(fhi)}).",
         "",
-    ]  # fmt: skip
+    ]
     qh = [f"{round(q * 100)} %" for q in QUANTILES]
     for which, title in (
         ("quantiles_reached", "the samples that reached the final length"),
@@ -332,8 +376,12 @@ def render(stats: dict, meta: dict, figures: dict, inputs: list[str]) -> str:
         for key, q in stats[which].items():
             values = [q.get(f"q{round(x * 100):02d}") for x in QUANTILES] + [q.get("max")]
             rows.append([f"{q['label']} (`{key}`)", q["unit"], q["n"]] + values)
-        out += [f"## Quantiles over {title}", "",
-                _table(["quantity", "unit", "n"] + qh + ["max"], rows), ""]  # fmt: skip
+        out += [
+            f"## Quantiles over {title}",
+            "",
+            _table(["quantity", "unit", "n"] + qh + ["max"], rows),
+            "",
+        ]
     out += ["## Dispersed inputs (SI)", ""]
     disp = spec.get("dispersions", {})
     rows = []
@@ -343,10 +391,12 @@ def render(stats: dict, meta: dict, figures: dict, inputs: list[str]) -> str:
         r = stats["inputs"].get(k, {})
         rows.append([k, d.get("dist", "?"), law, r.get("min"), r.get("median"), r.get("max")])
     out += [_table(["field", "dist", "parameters", "min", "median", "max"], rows), ""]
-    titles = {"highest_impulse": "Highest total impulse (reached)",
-              "lowest_min_tension": "Lowest minimum tension",
-              "earliest_slack": "Earliest slack (largest slack length)",
-              "failed": "Failed or invalid samples"}  # fmt: skip
+    titles = {
+        "highest_impulse": "Highest total impulse (reached)",
+        "lowest_min_tension": "Lowest minimum tension",
+        "earliest_slack": "Earliest slack (largest slack length)",
+        "failed": "Failed or invalid samples",
+    }
     out += ["## Worst cases", ""]
     for key, title in titles.items():
         rows = stats["worst"][key]
@@ -387,8 +437,7 @@ def _write_report(path, out=None, *, x=None, y=None, color="impulse_total_Ns", w
     inputs = [k for k in meta.get("inputs", []) if k in cols]
     for name, v in (("x", x), ("y", y), ("color", color)):
         if v is not None and v not in cols:
-            raise ReportError(f"--{name}: unknown column {v!r}; columns: "
-                              f"{', '.join(cols)}")  # fmt: skip
+            raise ReportError(f"--{name}: unknown column {v!r}; columns: {', '.join(cols)}")
     if out is None:  # "_" keeps the report out of the Parquet dataset
         out = path / "_report" if path.is_dir() else path.with_name(f"_{path.stem}_report")
     out = Path(out)

@@ -57,8 +57,12 @@ def _versions() -> dict:
 
     from . import __version__
 
-    return {"tether_jax": __version__, "jax": jax.__version__, "numpy": np.__version__,
-            "pyarrow": pyarrow.__version__}  # fmt: skip
+    return {
+        "tether_jax": __version__,
+        "jax": jax.__version__,
+        "numpy": np.__version__,
+        "pyarrow": pyarrow.__version__,
+    }
 
 
 def _now() -> str:
@@ -191,8 +195,13 @@ def _diff(a, b, prefix="") -> list[str]:
 def _schema(columns: dict):
     import pyarrow as pa
 
-    types = {"sample": pa.int64(), "status": pa.int32(), "status_name": pa.string(),
-             "slack": pa.bool_(), "error": pa.string()}  # fmt: skip
+    types = {
+        "sample": pa.int64(),
+        "status": pa.int32(),
+        "status_name": pa.string(),
+        "slack": pa.bool_(),
+        "error": pa.string(),
+    }
     fields = []
     for k, v in columns.items():
         if k in types:
@@ -213,10 +222,15 @@ def to_table(columns: dict, spec=None):
     from .sweep import SUMMARY_UNITS
 
     schema = _schema(columns)
-    arrays = [pa.array(list(columns[f.name]) if f.type == pa.string() else columns[f.name],
-                       type=f.type) for f in schema]  # fmt: skip
-    meta = {f"{META_PREFIX}format": FORMAT, f"{META_PREFIX}versions": json.dumps(_versions()),
-            f"{META_PREFIX}units": json.dumps(SUMMARY_UNITS)}  # fmt: skip
+    arrays = [
+        pa.array(list(columns[f.name]) if f.type == pa.string() else columns[f.name], type=f.type)
+        for f in schema
+    ]
+    meta = {
+        f"{META_PREFIX}format": FORMAT,
+        f"{META_PREFIX}versions": json.dumps(_versions()),
+        f"{META_PREFIX}units": json.dumps(SUMMARY_UNITS),
+    }
     if spec is not None:
         meta[f"{META_PREFIX}spec"] = json.dumps(spec.to_dict())
         meta[f"{META_PREFIX}spec_hash"] = spec.spec_hash
@@ -274,8 +288,10 @@ class SweepStore:
                 if not p.name.startswith(TMP_PREFIX) and p.name != LOCK
             ]
             if visible:
-                raise StoreError(f"{path}: exists, is not empty and is not a sweep store (no "
-                                 f"{MANIFEST}); choose another output path")  # fmt: skip
+                raise StoreError(
+                    f"{path}: exists, is not empty and is not a sweep store (no "
+                    f"{MANIFEST}); choose another output path"
+                )
         manifest = _load_manifest(path) if manifest_path.exists() else None
         if manifest is not None:
             _check_same_sweep(path, manifest, spec)
@@ -286,10 +302,17 @@ class SweepStore:
         lock = _take_lock(path)
         try:
             if manifest is None:
-                manifest = {"format": FORMAT, "spec_hash": spec.spec_hash,
-                            "identity": spec.identity(), "spec": spec.to_dict(),
-                            "versions": _versions(), "created": _now(), "updated": _now(),
-                            "samples": spec.samples, "parts": []}  # fmt: skip
+                manifest = {
+                    "format": FORMAT,
+                    "spec_hash": spec.spec_hash,
+                    "identity": spec.identity(),
+                    "spec": spec.to_dict(),
+                    "versions": _versions(),
+                    "created": _now(),
+                    "updated": _now(),
+                    "samples": spec.samples,
+                    "parts": [],
+                }
                 try:
                     _write_atomic(manifest_path, _dump(manifest))
                 except OSError as e:
@@ -300,8 +323,11 @@ class SweepStore:
             store = cls(path, manifest, lock)
             store._recover(spec)
             if spec.samples != manifest.get("samples") or spec.to_dict() != manifest["spec"]:
-                manifest.update(samples=max(spec.samples, manifest.get("samples", 0)),
-                                spec=spec.to_dict(), updated=_now())  # fmt: skip
+                manifest.update(
+                    samples=max(spec.samples, manifest.get("samples", 0)),
+                    spec=spec.to_dict(),
+                    updated=_now(),
+                )
                 store._write_manifest()
             return store
         except BaseException:
@@ -373,9 +399,16 @@ class SweepStore:
         digest, size = _sha256(tmp), tmp.stat().st_size
         os.replace(tmp, final)
         _fsync_dir(self.path)
-        self.parts.append({"file": name, "rows": len(samples), "bytes": size,
-                           "sha256": digest, "samples": _runs(samples),
-                           "invalid": _count_invalid(columns["status"])})  # fmt: skip
+        self.parts.append(
+            {
+                "file": name,
+                "rows": len(samples),
+                "bytes": size,
+                "sha256": digest,
+                "samples": _runs(samples),
+                "invalid": _count_invalid(columns["status"]),
+            }
+        )
         self.manifest["updated"] = _now()
         self._write_manifest()
         return name
@@ -410,14 +443,19 @@ class SweepStore:
                 cols = pf.read(columns=["sample", "status"])
                 samples = cols.column("sample").to_numpy()
             except Exception as e:  # noqa: BLE001 - any unreadable file is reported
-                raise StoreError(f"{self.path}: unlisted, unreadable part {f.name} ({e}); "
-                                 f"move it away to resume") from None  # fmt: skip
+                raise StoreError(
+                    f"{self.path}: unlisted, unreadable part {f.name} ({e}); move it away to resume"
+                ) from None
             if meta.get("spec_hash") != spec.spec_hash:
-                raise StoreError(f"{self.path}: unlisted part {f.name} belongs to another "
-                                 f"sweep; move it away to resume")  # fmt: skip
+                raise StoreError(
+                    f"{self.path}: unlisted part {f.name} belongs to another "
+                    f"sweep; move it away to resume"
+                )
             if np.isin(samples, done).any() or len(np.unique(samples)) != len(samples):
-                raise StoreError(f"{self.path}: unlisted part {f.name} repeats samples "
-                                 f"already in the store; move it away to resume")  # fmt: skip
+                raise StoreError(
+                    f"{self.path}: unlisted part {f.name} repeats samples "
+                    f"already in the store; move it away to resume"
+                )
             self.parts.append(
                 {
                     "file": f.name,
@@ -582,8 +620,10 @@ def _check_same_sweep(path: Path, manifest: dict, spec) -> None:
         return
     diffs = _diff(manifest.get("identity", {}), spec.identity())
     shown = ", ".join(diffs[:6]) + (", ..." if len(diffs) > 6 else "")
-    raise StoreError(f"{path}: holds a different sweep (differs in: {shown or 'spec'}); "
-                     f"choose another output path or delete it")  # fmt: skip
+    raise StoreError(
+        f"{path}: holds a different sweep (differs in: {shown or 'spec'}); "
+        f"choose another output path or delete it"
+    )
 
 
 def _take_lock(path: Path):

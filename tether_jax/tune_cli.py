@@ -20,8 +20,10 @@ from pathlib import Path
 
 from .cli import _finite_float, _positive_float, _positive_int  # cli imports us lazily
 
-SPECS = {"fig4": "examples/sweeps/fig4-dispersions.toml",
-         "fig2": "examples/sweeps/fig2-dispersions.toml"}  # fmt: skip
+SPECS = {
+    "fig4": "examples/sweeps/fig4-dispersions.toml",
+    "fig2": "examples/sweeps/fig2-dispersions.toml",
+}
 
 
 def _nonneg_int(text: str) -> int:
@@ -48,17 +50,24 @@ def _set_devices(n):
     try:
         jax.config.update("jax_num_cpu_devices", n)
     except RuntimeError:
-        raise ValueError("--cpu-devices must be given before JAX starts; set "
-                         "XLA_FLAGS=--xla_force_host_platform_device_count=N "
-                         "instead") from None  # fmt: skip
+        raise ValueError(
+            "--cpu-devices must be given before JAX starts; set "
+            "XLA_FLAGS=--xla_force_host_platform_device_count=N "
+            "instead"
+        ) from None
 
 
 def objective_from(args):
     from .tuning import LossWeights, Objective
 
-    w = LossWeights(impulse=args.w_impulse, tension=args.w_tension, rotation=args.w_rotation,
-                    vibration=args.w_vibration, time=args.w_time,
-                    incomplete=args.w_incomplete)  # fmt: skip
+    w = LossWeights(
+        impulse=args.w_impulse,
+        tension=args.w_tension,
+        rotation=args.w_rotation,
+        vibration=args.w_vibration,
+        time=args.w_time,
+        incomplete=args.w_incomplete,
+    )
     return Objective(weights=w, tension_floor=args.tension_floor)
 
 
@@ -68,10 +77,17 @@ def grad_config_from(args):
     from .tuning import GradConfig
 
     solver = {"dopri8": diffrax.Dopri8, "dopri5": diffrax.Dopri5, "tsit5": diffrax.Tsit5}
-    return GradConfig(solver=solver[args.solver](), rtol=args.rtol, atol=args.atol,
-                      max_steps=args.max_steps, adjoint=args.adjoint,
-                      checkpoints=args.checkpoints, slack_event=args.adjoint != "backsolve",
-                      clip_sharpness=args.sharpness, gate_width=args.gate_width)  # fmt: skip
+    return GradConfig(
+        solver=solver[args.solver](),
+        rtol=args.rtol,
+        atol=args.atol,
+        max_steps=args.max_steps,
+        adjoint=args.adjoint,
+        checkpoints=args.checkpoints,
+        slack_event=args.adjoint != "backsolve",
+        clip_sharpness=args.sharpness,
+        gate_width=args.gate_width,
+    )
 
 
 def _fields(text):
@@ -93,22 +109,42 @@ def cmd_tune(args) -> int:
         print(f"tether-jax: no checkpoint at {ckpt}; starting afresh", file=sys.stderr)
     t0 = time.perf_counter()
     try:
-        r = tuning.tune(spec, fields=_fields(args.fields), schedule=args.schedule,
-                        train=args.train, iterations=args.iterations,
-                        learning_rate=args.learning_rate, optimizer=args.optimizer,
-                        warmup=args.warmup, cvar=args.cvar, objective=objective,
-                        config=config, checkpoint=ckpt, resume=resume,
-                        progress=args.progress)  # fmt: skip
+        r = tuning.tune(
+            spec,
+            fields=_fields(args.fields),
+            schedule=args.schedule,
+            train=args.train,
+            iterations=args.iterations,
+            learning_rate=args.learning_rate,
+            optimizer=args.optimizer,
+            warmup=args.warmup,
+            cvar=args.cvar,
+            objective=objective,
+            config=config,
+            checkpoint=ckpt,
+            resume=resume,
+            progress=args.progress,
+        )
     except KeyboardInterrupt:
-        print(f"tether-jax: tuning interrupted; {ckpt} holds the last finished iteration "
-              f"and the same command with --resume continues it", file=sys.stderr)
+        print(
+            f"tether-jax: tuning interrupted; {ckpt} holds the last finished iteration "
+            f"and the same command with --resume continues it",
+            file=sys.stderr,
+        )
         raise
-    out = {"scenario": r.scenario, "checkpoint": str(ckpt), "best_iteration": r.best_iteration,
-           "loss_initial": r.history[0]["loss"],
-           "loss_best": r.history[r.best_iteration]["loss"] if r.best_iteration < len(
-               r.history) else None,
-           "initial": r.initial, "tuned": r.best, "final": r.final,
-           "seconds": round(time.perf_counter() - t0, 1)}  # fmt: skip
+    out = {
+        "scenario": r.scenario,
+        "checkpoint": str(ckpt),
+        "best_iteration": r.best_iteration,
+        "loss_initial": r.history[0]["loss"],
+        "loss_best": r.history[r.best_iteration]["loss"]
+        if r.best_iteration < len(r.history)
+        else None,
+        "initial": r.initial,
+        "tuned": r.best,
+        "final": r.final,
+        "seconds": round(time.perf_counter() - t0, 1),
+    }
     if args.holdout:
         idx = tuning.holdout_indices(args.holdout)
         out["holdout"] = {
@@ -122,17 +158,21 @@ def cmd_tune(args) -> int:
     if args.json:
         print(json.dumps(out))
     else:
-        print(f"tune {r.scenario}: best iteration {r.best_iteration}, loss "
-              f"{out['loss_initial']:.5g} -> {out['loss_best']:.5g}; wrote {path}")
+        print(
+            f"tune {r.scenario}: best iteration {r.best_iteration}, loss "
+            f"{out['loss_initial']:.5g} -> {out['loss_best']:.5g}; wrote {path}"
+        )
         for k, v in r.best.items():
             if v != r.initial[k]:
                 print(f"  {k:<28} {r.initial[k]:>12.6g} -> {v:.6g}")
         if "holdout" in out:
             for name in ("paper", "tuned"):
                 h = out["holdout"][name]
-                print(f"  held-out {name}: {h['cases']} cases, mean impulse "
-                      f"{_f(h['impulse_total_Ns_mean'])} N s, min tension "
-                      f"{_f(h['min_tension_N_min'])} N, slack {h['slack']}")
+                print(
+                    f"  held-out {name}: {h['cases']} cases, mean impulse "
+                    f"{_f(h['impulse_total_Ns_mean'])} N s, min tension "
+                    f"{_f(h['min_tension_N_min'])} N, slack {h['slack']}"
+                )
     return 0
 
 
@@ -177,16 +217,26 @@ def run_scenario(args, scenario: str) -> dict:
         spec = dataclasses.replace(spec, set={**spec.set, "params.L_final": args.L_final})
     objective, config = objective_from(args), grad_config_from(args)
     # one checkpoint folder per training setup (the iteration count may grow: resume)
-    key = {k: v for k, v in _report_settings(args, scenario).items()
-           if k not in ("iterations", "holdout")}
-    key.update(objective=tuning.describe(objective), config=tuning.describe(config),
-               cvar=args.cvar)  # fmt: skip
+    key = {
+        k: v
+        for k, v in _report_settings(args, scenario).items()
+        if k not in ("iterations", "holdout")
+    }
+    key.update(objective=tuning.describe(objective), config=tuning.describe(config), cvar=args.cvar)
     digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:10]
     ckpt = Path(args.work) / f"{scenario}-{digest}" / "checkpoint.json"
-    r = tuning.tune(spec, train=args.train, iterations=args.iterations,
-                    learning_rate=args.learning_rate, objective=objective, config=config,
-                    checkpoint=ckpt, resume=ckpt.exists(), progress=args.progress,
-                    cvar=args.cvar)  # fmt: skip
+    r = tuning.tune(
+        spec,
+        train=args.train,
+        iterations=args.iterations,
+        learning_rate=args.learning_rate,
+        objective=objective,
+        config=config,
+        checkpoint=ckpt,
+        resume=ckpt.exists(),
+        progress=args.progress,
+        cvar=args.cvar,
+    )
     idx = tuning.holdout_indices(args.holdout)
     t0 = time.perf_counter()
     paper = tuning.evaluate(spec, None, idx, chunk=args.chunk, progress=args.progress)
@@ -200,9 +250,21 @@ def run_scenario(args, scenario: str) -> dict:
         "objective": tuning.describe(objective),
         "config": tuning.describe(config),
         "best_iteration": r.best_iteration,
-        "history": [{k: e[k] for k in ("iteration", "loss", "terms", "impulse_Ns_mean",
-                                       "grad_norm", "slack_cases", "seconds")}
-                    for e in r.history],
+        "history": [
+            {
+                k: e[k]
+                for k in (
+                    "iteration",
+                    "loss",
+                    "terms",
+                    "impulse_Ns_mean",
+                    "grad_norm",
+                    "slack_cases",
+                    "seconds",
+                )
+            }
+            for e in r.history
+        ],
         "initial": r.initial,
         "tuned": r.best,
         "paper": tuning.summarize(paper, floor),
@@ -212,7 +274,7 @@ def run_scenario(args, scenario: str) -> dict:
         "train_seconds": round(sum(e["seconds"] for e in r.history), 1),
         "holdout_seconds": round(t_eval, 1),
         "plot": str(plot),
-    }  # fmt: skip
+    }
     write_json(summary, figdir / "summary.json")
     return summary
 
@@ -251,8 +313,7 @@ def cmd_tune_report(args) -> int:
     _set_devices(args.cpu_devices)
     for s in args.scenarios:
         if s not in SPECS:
-            raise ValueError(f"unknown scenario {s!r} for tune-report; known: "
-                             f"{', '.join(SPECS)}")  # fmt: skip
+            raise ValueError(f"unknown scenario {s!r} for tune-report; known: {', '.join(SPECS)}")
     for s in args.scenarios:
         run_scenario(args, s)
     path = write_report(Path(args.report), Path(args.figures))
@@ -264,7 +325,8 @@ def _scenario_spec(text: str) -> tuple[str, str]:
     scenario, sep, path = text.partition("=")
     if not sep or scenario not in SPECS or not path:
         raise argparse.ArgumentTypeError(
-            f"expected SCENARIO=PATH with SCENARIO one of {', '.join(SPECS)}, got {text!r}")
+            f"expected SCENARIO=PATH with SCENARIO one of {', '.join(SPECS)}, got {text!r}"
+        )
     if not Path(path).is_file():
         raise argparse.ArgumentTypeError(f"no such sweep spec: {path}")
     return scenario, path
@@ -276,72 +338,154 @@ def add_commands(subparsers) -> None:
     def common(p):
         from .tuning import ADJOINTS
 
-        p.add_argument("--train", type=_positive_int, default=8,
-                       help="training cases (sample indices 0..N-1 of the spec)")
+        p.add_argument(
+            "--train",
+            type=_positive_int,
+            default=8,
+            help="training cases (sample indices 0..N-1 of the spec)",
+        )
         p.add_argument("--iterations", type=_nonneg_int, default=30)
-        p.add_argument("--lr", type=_positive_float, default=0.05, dest="learning_rate",
-                       help="peak learning rate in normalized units (0.05 = 5 %% per step)")
-        p.add_argument("--cvar", type=_positive_float, default=None,
-                       help="risk-aware: mean loss of the worst fraction BETA in (0, 1]")
+        p.add_argument(
+            "--lr",
+            type=_positive_float,
+            default=0.05,
+            dest="learning_rate",
+            help="peak learning rate in normalized units (0.05 = 5 %% per step)",
+        )
+        p.add_argument(
+            "--cvar",
+            type=_positive_float,
+            default=None,
+            help="risk-aware: mean loss of the worst fraction BETA in (0, 1]",
+        )
         p.add_argument("--solver", choices=("dopri8", "dopri5", "tsit5"), default="dopri8")
         p.add_argument("--rtol", type=_positive_float, default=1e-6)
         p.add_argument("--atol", type=_positive_float, default=1e-8)
         p.add_argument("--max-steps", type=_positive_int, default=100_000, dest="max_steps")
         p.add_argument("--adjoint", choices=ADJOINTS, default="checkpoint")
-        p.add_argument("--checkpoints", type=_positive_int, default=None,
-                       help="checkpoints of the 'checkpoint' adjoint (default: diffrax's)")
-        p.add_argument("--sharpness", type=_optional_positive, default=20.0,
-                       help="smooth-clip sharpness (or 'none': the hard clip)")
-        p.add_argument("--gate-width", type=_optional_positive, default=None,
-                       dest="gate_width", help="smooth switch-on width at L_on [m] "
-                       "(default none: the paper's step; needed to tune L_on / L1)")
-        p.add_argument("--tension-floor", type=_finite_float, default=0.2,
-                       dest="tension_floor", help="tension floor [N]")
-        for name, default, unit in (("impulse", 1e-4, "1/(N s)"), ("tension", 10.0, "1/N"),
-                                    ("rotation", 10.0, "1/rad^2"), ("vibration", 1e6, "-"),
-                                    ("time", 1e-5, "1/s"), ("incomplete", 10.0, "-")):
-            p.add_argument(f"--w-{name}", type=_finite_float, default=default,
-                           dest=f"w_{name}", help=f"weight of the {name} term [{unit}]")
-        p.add_argument("--cpu-devices", type=_positive_int, default=None, dest="cpu_devices",
-                       help="split the CPU into N JAX devices (held-out Monte Carlo)")
-        p.add_argument("--no-progress", action="store_false", dest="progress",
-                       help="hide the per-iteration lines")  # fmt: skip
+        p.add_argument(
+            "--checkpoints",
+            type=_positive_int,
+            default=None,
+            help="checkpoints of the 'checkpoint' adjoint (default: diffrax's)",
+        )
+        p.add_argument(
+            "--sharpness",
+            type=_optional_positive,
+            default=20.0,
+            help="smooth-clip sharpness (or 'none': the hard clip)",
+        )
+        p.add_argument(
+            "--gate-width",
+            type=_optional_positive,
+            default=None,
+            dest="gate_width",
+            help="smooth switch-on width at L_on [m] "
+            "(default none: the paper's step; needed to tune L_on / L1)",
+        )
+        p.add_argument(
+            "--tension-floor",
+            type=_finite_float,
+            default=0.2,
+            dest="tension_floor",
+            help="tension floor [N]",
+        )
+        for name, default, unit in (
+            ("impulse", 1e-4, "1/(N s)"),
+            ("tension", 10.0, "1/N"),
+            ("rotation", 10.0, "1/rad^2"),
+            ("vibration", 1e6, "-"),
+            ("time", 1e-5, "1/s"),
+            ("incomplete", 10.0, "-"),
+        ):
+            p.add_argument(
+                f"--w-{name}",
+                type=_finite_float,
+                default=default,
+                dest=f"w_{name}",
+                help=f"weight of the {name} term [{unit}]",
+            )
+        p.add_argument(
+            "--cpu-devices",
+            type=_positive_int,
+            default=None,
+            dest="cpu_devices",
+            help="split the CPU into N JAX devices (held-out Monte Carlo)",
+        )
+        p.add_argument(
+            "--no-progress",
+            action="store_false",
+            dest="progress",
+            help="hide the per-iteration lines",
+        )
 
     t = subparsers.add_parser("tune", help="tune the gains of a sweep spec's scenario")
     t.add_argument("spec", help="sweep spec (TOML), e.g. examples/sweeps/fig4-dispersions.toml")
     common(t)
-    t.add_argument("--fields", default=None,
-                   help="comma-separated field paths to tune (default: all gain terms)")
-    t.add_argument("--schedule", action="store_true",
-                   help="also tune the schedule parameters (c~, L1, L2, Eq. 17 gains)")
+    t.add_argument(
+        "--fields",
+        default=None,
+        help="comma-separated field paths to tune (default: all gain terms)",
+    )
+    t.add_argument(
+        "--schedule",
+        action="store_true",
+        help="also tune the schedule parameters (c~, L1, L2, Eq. 17 gains)",
+    )
     t.add_argument("--optimizer", choices=("adam", "sgd"), default="adam")
     t.add_argument("--warmup", type=_nonneg_int, default=3)
-    t.add_argument("--checkpoint", default=None,
-                   help="checkpoint JSON (default: OUT/checkpoint.json)")
+    t.add_argument(
+        "--checkpoint", default=None, help="checkpoint JSON (default: OUT/checkpoint.json)"
+    )
     t.add_argument("--resume", action="store_true", help="continue from the checkpoint")
-    t.add_argument("--holdout", type=_nonneg_int, default=0,
-                   help="then evaluate paper vs tuned on N held-out cases")
+    t.add_argument(
+        "--holdout",
+        type=_nonneg_int,
+        default=0,
+        help="then evaluate paper vs tuned on N held-out cases",
+    )
     t.add_argument("--out", default=None, help="folder (default: out/tuning/<spec name>/)")
     t.add_argument("--json", action="store_true", help="print the outcome as one JSON object")
     t.set_defaults(func=cmd_tune, progress=True)
 
-    r = subparsers.add_parser("tune-report",
-                              help="tune Fig. 4 / Fig. 2 and regenerate docs/tuning.md")
+    r = subparsers.add_parser(
+        "tune-report", help="tune Fig. 4 / Fig. 2 and regenerate docs/tuning.md"
+    )
     common(r)
-    r.add_argument("--scenarios", nargs="+", default=["fig4", "fig2"],
-                   help="which of fig4, fig2 to (re)compute (others are read back)")
-    r.add_argument("--spec", type=_scenario_spec, action="append", default=[],
-                   dest="spec_overrides", metavar="SCENARIO=PATH",
-                   help="sweep spec of a scenario instead of the shipped one, e.g. "
-                        "fig2=examples/sweeps/fig2-dispersions-qs.toml (repeatable)")
-    r.add_argument("--holdout", type=_positive_int, default=1000,
-                   help="held-out Monte Carlo cases (sample indices >= 1,000,000)")
+    r.add_argument(
+        "--scenarios",
+        nargs="+",
+        default=["fig4", "fig2"],
+        help="which of fig4, fig2 to (re)compute (others are read back)",
+    )
+    r.add_argument(
+        "--spec",
+        type=_scenario_spec,
+        action="append",
+        default=[],
+        dest="spec_overrides",
+        metavar="SCENARIO=PATH",
+        help="sweep spec of a scenario instead of the shipped one, e.g. "
+        "fig2=examples/sweeps/fig2-dispersions-qs.toml (repeatable)",
+    )
+    r.add_argument(
+        "--holdout",
+        type=_positive_int,
+        default=1000,
+        help="held-out Monte Carlo cases (sample indices >= 1,000,000)",
+    )
     r.add_argument("--chunk", type=_positive_int, default=16, help="held-out batch size")
-    r.add_argument("--L-final", type=_positive_float, default=None, dest="L_final",
-                   help="shorter retrievals for a quick look [m] (the report says so)")
+    r.add_argument(
+        "--L-final",
+        type=_positive_float,
+        default=None,
+        dest="L_final",
+        help="shorter retrievals for a quick look [m] (the report says so)",
+    )
     r.add_argument("--work", default="out/tuning-report", help="checkpoints folder")
-    r.add_argument("--figures", default="docs/figures/tuning",
-                   help="plots and summary.json per scenario")
+    r.add_argument(
+        "--figures", default="docs/figures/tuning", help="plots and summary.json per scenario"
+    )
     r.add_argument("--report", default="docs/tuning.md", help="report path")
     r.set_defaults(func=cmd_tune_report, progress=True)
     r.set_defaults(json=False)
@@ -484,70 +628,127 @@ def _table(header: tuple[str, ...], rows) -> str:
 
 
 _OBJECTIVE_ROWS = (
-    ("impulse", "sum over the three thrusters of int (sqrt(T^2 + delta^2) - delta) dt "
-     "[N s], delta = 1e-3 N", "w_I [1e-4 per N s], > 0"),
-    ("tension", "tau log(1 + int (e^{z_0} + e^{z_1}) dtheta / W), z_j = (T_floor - "
-     "tension_j) / tau at the shuttle and subsatellite ends [N]; T_floor = 0.2 N, "
-     "tau = 0.02 N, W = 1e-3 rad", "w_T [10 per N], > 0"),
-    ("rotation", "((alpha - pi)^2 + gamma^2 + alpha'^2 + gamma'^2) at the end [rad^2]",
-     "w_R [10 per rad^2], >= 0"),
+    (
+        "impulse",
+        "sum over the three thrusters of int (sqrt(T^2 + delta^2) - delta) dt "
+        "[N s], delta = 1e-3 N",
+        "w_I [1e-4 per N s], > 0",
+    ),
+    (
+        "tension",
+        "tau log(1 + int (e^{z_0} + e^{z_1}) dtheta / W), z_j = (T_floor - "
+        "tension_j) / tau at the shuttle and subsatellite ends [N]; T_floor = 0.2 N, "
+        "tau = 0.02 N, W = 1e-3 rad",
+        "w_T [10 per N], > 0",
+    ),
+    (
+        "rotation",
+        "((alpha - pi)^2 + gamma^2 + alpha'^2 + gamma'^2) at the end [rad^2]",
+        "w_R [10 per rad^2], >= 0",
+    ),
     ("vibration", "(A1^2 + A2^2 + B1^2 + B2^2) at the end [-]", "w_V [1e6], >= 0"),
     ("time", "retrieval time t_end [s]", "w_t [1e-5 per s], >= 0"),
-    ("incomplete", "ln(L_end / L_final) (> 0 only if the run stopped early, e.g. slack)",
-     "w_L [10], >= 0"),
+    (
+        "incomplete",
+        "ln(L_end / L_final) (> 0 only if the run stopped early, e.g. slack)",
+        "w_L [10], >= 0",
+    ),
 )
 _ADJOINT_ROWS = (
-    ("`checkpoint` (default)", "`RecursiveCheckpointAdjoint(checkpoints)`: backpropagation "
-     "through the solver steps with online binomial checkpointing", "O(checkpoints), not "
-     "O(steps); recomputation grows once the steps outnumber the checkpoints",
-     "many parameters (cost independent of their number): gain tuning"),
-    ("`forward`", "`ForwardMode` + `jax.jacfwd`: one tangent per tuned field",
-     "O(1) in the steps", "a handful of fields (e.g. schedule parameters only): its cost "
-     "grows with their number (~8x the forward solve with 23 fields)"),
-    ("`direct`", "`DirectAdjoint`", "O(max_steps)", "only when forward and reverse mode are "
-     "both needed; the slowest here"),
-    ("`backsolve`", "`BacksolveAdjoint`: adjoint ODE solved backwards", "O(1)",
-     "not for this model: the backward solve of the stiff, lightly damped longitudinal "
-     "mode diverges (see the benchmark); no events"),
+    (
+        "`checkpoint` (default)",
+        "`RecursiveCheckpointAdjoint(checkpoints)`: backpropagation "
+        "through the solver steps with online binomial checkpointing",
+        "O(checkpoints), not "
+        "O(steps); recomputation grows once the steps outnumber the checkpoints",
+        "many parameters (cost independent of their number): gain tuning",
+    ),
+    (
+        "`forward`",
+        "`ForwardMode` + `jax.jacfwd`: one tangent per tuned field",
+        "O(1) in the steps",
+        "a handful of fields (e.g. schedule parameters only): its cost "
+        "grows with their number (~8x the forward solve with 23 fields)",
+    ),
+    (
+        "`direct`",
+        "`DirectAdjoint`",
+        "O(max_steps)",
+        "only when forward and reverse mode are both needed; the slowest here",
+    ),
+    (
+        "`backsolve`",
+        "`BacksolveAdjoint`: adjoint ODE solved backwards",
+        "O(1)",
+        "not for this model: the backward solve of the stiff, lightly damped longitudinal "
+        "mode diverges (see the benchmark); no events",
+    ),
 )
 
 
 def _bench_section(path: Path) -> str:
     if not path.exists():
-        return ("### Cost of a gradient\n\nNot measured yet: `python benchmarks/gradients.py` "
-                "writes `benchmarks/results/gradients.json`.\n\n")
+        return (
+            "### Cost of a gradient\n\nNot measured yet: `python benchmarks/gradients.py` "
+            "writes `benchmarks/results/gradients.json`.\n\n"
+        )
     b = json.loads(path.read_text())
-    lines = ["### Cost of a gradient (`benchmarks/gradients.py`)", "",
-             f"{b.get('description', '')} {b.get('date', '')}.", "",
-             "| adjoint | batch | L_final [m] | steps | forward [s] | gradient [s] | "
-             "gradient / forward | simulate_batch [s] | peak RSS forward / gradient [MiB] |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "### Cost of a gradient (`benchmarks/gradients.py`)",
+        "",
+        f"{b.get('description', '')} {b.get('date', '')}.",
+        "",
+        "| adjoint | batch | L_final [m] | steps | forward [s] | gradient [s] | "
+        "gradient / forward | simulate_batch [s] | peak RSS forward / gradient [MiB] |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     order = {"checkpoint": 0, "forward": 1, "direct": 2, "backsolve": 3}
-    rows = sorted(b["rows"], key=lambda r: (order.get(r["adjoint"].split(" ")[0], 9),
-                                            r["adjoint"], r["batch"], -r.get("L_final_m", 0)))
+    rows = sorted(
+        b["rows"],
+        key=lambda r: (
+            order.get(r["adjoint"].split(" ")[0], 9),
+            r["adjoint"],
+            r["batch"],
+            -r.get("L_final_m", 0),
+        ),
+    )
     for r in rows:
         if "error" in r:
-            lines.append(f"| {r['adjoint']} | {r['batch']} | failed: "
-                         f"{_cell(r['error'][-120:])} | | | | | | |")
+            lines.append(
+                f"| {r['adjoint']} | {r['batch']} | failed: "
+                f"{_cell(r['error'][-120:])} | | | | | | |"
+            )
             continue
-        mem = (f"{_f(r.get('peak_rss_forward_mib'), '.0f')} / "
-               f"{_f(r.get('peak_rss_gradient_mib'), '.0f')}")
+        mem = (
+            f"{_f(r.get('peak_rss_forward_mib'), '.0f')} / "
+            f"{_f(r.get('peak_rss_gradient_mib'), '.0f')}"
+        )
         ok = " ✓" if r.get("ratio") is not None and r["ratio"] <= 5.0 else ""
-        lines.append(f"| {r['adjoint']} | {r['batch']} | {r['L_final_m']:.0f} | {r['steps']} | "
-                     f"{_f(r.get('forward_s'), '.3g')} | {_f(r.get('gradient_s'), '.3g')} | "
-                     f"{_f(r.get('ratio'), '.1f')}{ok} | {_f(r.get('simulate_s'), '.3g')} | "
-                     f"{mem} |")
+        lines.append(
+            f"| {r['adjoint']} | {r['batch']} | {r['L_final_m']:.0f} | {r['steps']} | "
+            f"{_f(r.get('forward_s'), '.3g')} | {_f(r.get('gradient_s'), '.3g')} | "
+            f"{_f(r.get('ratio'), '.1f')}{ok} | {_f(r.get('simulate_s'), '.3g')} | "
+            f"{mem} |"
+        )
     met = [r for r in b["rows"] if r.get("ratio") is not None and r["ratio"] <= 5.0]
-    lines += ["", "Target gradient <= 5x forward (✓ above): met by "
-              + (", ".join(f"`{r['adjoint']}` at batch {r['batch']} ({r['ratio']:.1f}x, "
-                           f"{r['steps']} steps)" for r in met) or "no row")
-              + ". Rows without a `measured` time in the JSON (`checkpoint (100 ckpts)`, "
-              "`direct`, `backsolve`) were taken while other heavy jobs shared the 2 "
-              "cores (the batch-1 `checkpoint` program read 14.5-18x then, 5.2-5.6x on "
-              "the quieter machine): read them as upper bounds of their ratios. "
-              "Forward mode (one tangent per field) costs ~8x with 23 fields and "
-              "would win with a handful. `backsolve` diverges (its gradient norm is "
-              "~1e14 against ~2 for the others)."]
+    lines += [
+        "",
+        "Target gradient <= 5x forward (✓ above): met by "
+        + (
+            ", ".join(
+                f"`{r['adjoint']}` at batch {r['batch']} ({r['ratio']:.1f}x, {r['steps']} steps)"
+                for r in met
+            )
+            or "no row"
+        )
+        + ". Rows without a `measured` time in the JSON (`checkpoint (100 ckpts)`, "
+        "`direct`, `backsolve`) were taken while other heavy jobs shared the 2 "
+        "cores (the batch-1 `checkpoint` program read 14.5-18x then, 5.2-5.6x on "
+        "the quieter machine): read them as upper bounds of their ratios. "
+        "Forward mode (one tangent per field) costs ~8x with 23 fields and "
+        "would win with a handful. `backsolve` diverges (its gradient norm is "
+        "~1e14 against ~2 for the others).",
+    ]
     for note in b.get("notes", []):
         lines += ["", note]
     return "\n".join(lines) + "\n\n"
@@ -594,61 +795,88 @@ def _weights_line(objective: dict) -> str:
 def _scenario_section(scenario: str, s: dict | None, figures: Path, report: Path) -> str:
     title = {"fig4": "Fig. 4 (mixed strategy)", "fig2": "Fig. 2 (thrusters alone)"}[scenario]
     if s is None:
-        return (f"## Result: {title}\n\nNot computed yet. Command: `tether-jax tune-report "
-                f"--scenarios {scenario} --holdout 1000 --cpu-devices 2` (see the estimate "
-                f"below).\n\n")
+        return (
+            f"## Result: {title}\n\nNot computed yet. Command: `tether-jax tune-report "
+            f"--scenarios {scenario} --holdout 1000 --cpu-devices 2` (see the estimate "
+            f"below).\n\n"
+        )
     st, p, t = s["settings"], s["paper"], s["tuned_holdout"]
     cut = None
     if p["impulse_total_Ns_mean"] and t["impulse_total_Ns_mean"]:
         cut = 1.0 - t["impulse_total_Ns_mean"] / p["impulse_total_Ns_mean"]
     floor = p["tension_floor_N"]
-    short = "" if st.get("L_final") is None else (
-        f" **Quick look: retrievals end at L_final = {st['L_final']:.0f} m, not 250 m.**")
-    out = [f"## Result: {title}", "",
-           f"Spec `{st['spec']}`; {st['train']} training cases (indices 0-{st['train'] - 1}), "
-           f"{st['iterations']} iterations, peak learning rate {st['learning_rate']}, training "
-           f"solve {s.get('config', {}).get('solver', 'Dopri8')} rtol {st['train_rtol']:g} / "
-           f"atol {st['train_atol']:g} with "
-           f"{_smoothing(s.get('config', {}))}; held-out: {p['cases']} dispersed cases (indices "
-           f"1,000,000-{1_000_000 + p['cases'] - 1}), the paper's hard clip and the default "
-           f"`SolverConfig` (Dopri8, rtol 1e-6, atol 1e-8). Training took "
-           f"{s['train_seconds']:.0f} s (its iterations, compiles included), the held-out "
-           f"runs {s['holdout_seconds']:.0f} s (both sets).{short}", ""]
+    short = (
+        ""
+        if st.get("L_final") is None
+        else (f" **Quick look: retrievals end at L_final = {st['L_final']:.0f} m, not 250 m.**")
+    )
+    out = [
+        f"## Result: {title}",
+        "",
+        f"Spec `{st['spec']}`; {st['train']} training cases (indices 0-{st['train'] - 1}), "
+        f"{st['iterations']} iterations, peak learning rate {st['learning_rate']}, training "
+        f"solve {s.get('config', {}).get('solver', 'Dopri8')} rtol {st['train_rtol']:g} / "
+        f"atol {st['train_atol']:g} with "
+        f"{_smoothing(s.get('config', {}))}; held-out: {p['cases']} dispersed cases (indices "
+        f"1,000,000-{1_000_000 + p['cases'] - 1}), the paper's hard clip and the default "
+        f"`SolverConfig` (Dopri8, rtol 1e-6, atol 1e-8). Training took "
+        f"{s['train_seconds']:.0f} s (its iterations, compiles included), the held-out "
+        f"runs {s['holdout_seconds']:.0f} s (both sets).{short}",
+        "",
+    ]
     out += [_weights_line(s.get("objective", {})), ""]
     if st.get("options", {}).get("longitudinal") == "quasi_static":
-        out += ["Model: the quasi-static longitudinal model (`ModelOptions(longitudinal="
-                "\"quasi_static\")`, docs/model.md). The training solve uses the reduced "
-                "model from the start (on the nominal Fig. 2 retrieval: total impulse "
-                "0.14 %, per thruster up to 2.2 % from the full model, benchmarks/stiff.py, "
-                "ratio 0); the held-out runs use `simulate`'s two-phase solve (full model "
-                "until omega_fast / omega_slow = 15): against the full model on 32 cases of the "
-                "same spec (indices 0-31), the same status in every case and the total impulse "
-                "within 0.003 % (docs/performance.md, \"Throughput\"), so the held-out "
-                "numbers are those of the paper's model to that accuracy.", ""]
+        out += [
+            "Model: the quasi-static longitudinal model (`ModelOptions(longitudinal="
+            '"quasi_static")`, docs/model.md). The training solve uses the reduced '
+            "model from the start (on the nominal Fig. 2 retrieval: total impulse "
+            "0.14 %, per thruster up to 2.2 % from the full model, benchmarks/stiff.py, "
+            "ratio 0); the held-out runs use `simulate`'s two-phase solve (full model "
+            "until omega_fast / omega_slow = 15): against the full model on 32 cases of the "
+            "same spec (indices 0-31), the same status in every case and the total impulse "
+            'within 0.003 % (docs/performance.md, "Throughput"), so the held-out '
+            "numbers are those of the paper's model to that accuracy.",
+            "",
+        ]
     if cut is not None:
         ok_t = t["below_floor"] == 0
-        verb = f"cut the mean total impulse by {100 * cut:.1f} %" if cut >= 0 else (
-            f"raise the mean total impulse by {-100 * cut:.1f} %")
-        out.append(f"**The tuned gains {verb}** "
-                   f"({p['impulse_total_Ns_mean']:.0f} -> {t['impulse_total_Ns_mean']:.0f} N s); "
-                   f"minimum tension above the {floor:g} N floor in "
-                   f"{'every' if ok_t else 'not every'} held-out case "
-                   f"({t['below_floor']} below), {t['slack']} slack.")
+        verb = (
+            f"cut the mean total impulse by {100 * cut:.1f} %"
+            if cut >= 0
+            else (f"raise the mean total impulse by {-100 * cut:.1f} %")
+        )
+        out.append(
+            f"**The tuned gains {verb}** "
+            f"({p['impulse_total_Ns_mean']:.0f} -> {t['impulse_total_Ns_mean']:.0f} N s); "
+            f"minimum tension above the {floor:g} N floor in "
+            f"{'every' if ok_t else 'not every'} held-out case "
+            f"({t['below_floor']} below), {t['slack']} slack."
+        )
         if p["reached"] < p["cases"] or t["reached"] < t["cases"]:
-            out.append(f"(Impulse statistics are over the cases that reached "
-                       f"L_final: {p['reached']} with the paper's gains, {t['reached']} "
-                       f"with the tuned ones; a slack run stops early, with less impulse.)")
+            out.append(
+                f"(Impulse statistics are over the cases that reached "
+                f"L_final: {p['reached']} with the paper's gains, {t['reached']} "
+                f"with the tuned ones; a slack run stops early, with less impulse.)"
+            )
         out.append("")
     out += ["| held-out | paper gains | tuned gains |", "|---|---|---|"]
     for label, key, fmt in _ROWS:
         if key is None:
-            out.append(f"| {label} | {p['failed']} / {p['incomplete']} | "
-                       f"{t['failed']} / {t['incomplete']} |")
+            out.append(
+                f"| {label} | {p['failed']} / {p['incomplete']} | "
+                f"{t['failed']} / {t['incomplete']} |"
+            )
             continue
         out.append(f"| {label} | {_f(p[key], fmt)} | {_f(t[key], fmt)} |")
-    out += ["", f"Best training iterate: {s['best_iteration']} (loss "
-            f"{s['history'][0]['loss']:.4g} -> {s['history'][s['best_iteration']]['loss']:.4g})."
-            "", "", "| field | paper | tuned |", "|---|---|---|"]
+    out += [
+        "",
+        f"Best training iterate: {s['best_iteration']} (loss "
+        f"{s['history'][0]['loss']:.4g} -> {s['history'][s['best_iteration']]['loss']:.4g})."
+        "",
+        "",
+        "| field | paper | tuned |",
+        "|---|---|---|",
+    ]
     for k, v in s["tuned"].items():
         v0 = s["initial"][k]
         if abs(v - v0) > 1e-9 * max(1.0, abs(v0)):
@@ -668,13 +896,17 @@ def write_report(report: Path, figures: Path, bench: Path | None = None) -> Path
     bench = Path("benchmarks/results/gradients.json") if bench is None else bench
     intro = _INTRO.replace(
         "{objective_table}", _table(("term", "definition", "weight"), _OBJECTIVE_ROWS)
-    ).replace("{adjoint_table}", _table(("adjoint", "what", "memory", "when it wins"),
-                                        _ADJOINT_ROWS))  # fmt: skip
+    ).replace(
+        "{adjoint_table}", _table(("adjoint", "what", "memory", "when it wins"), _ADJOINT_ROWS)
+    )
     parts = [intro, _bench_section(bench), _TUNING]
     for scenario in ("fig4", "fig2"):
         f = figures / scenario / "summary.json"
-        parts.append(_scenario_section(scenario, json.loads(f.read_text()) if f.exists()
-                                       else None, figures, report))  # fmt: skip
+        parts.append(
+            _scenario_section(
+                scenario, json.loads(f.read_text()) if f.exists() else None, figures, report
+            )
+        )
     parts.append(_ESTIMATE)
     report.parent.mkdir(parents=True, exist_ok=True)
     report.write_text("".join(parts))

@@ -198,20 +198,26 @@ class GradConfig(eqx.Module):
         if self.max_steps < 1:
             raise ValueError(f"GradConfig.max_steps must be >= 1, got {self.max_steps!r}")
         if self.adjoint not in ADJOINTS:
-            raise ValueError(f"GradConfig.adjoint must be one of {', '.join(ADJOINTS)}, "
-                             f"got {self.adjoint!r}")  # fmt: skip
+            raise ValueError(
+                f"GradConfig.adjoint must be one of {', '.join(ADJOINTS)}, got {self.adjoint!r}"
+            )
         if self.adjoint == "backsolve" and self.slack_event:
-            raise ValueError("GradConfig: adjoint 'backsolve' does not support events; "
-                             "set slack_event=False (slack is then penalized, not stopped)")
+            raise ValueError(
+                "GradConfig: adjoint 'backsolve' does not support events; "
+                "set slack_event=False (slack is then penalized, not stopped)"
+            )
         if self.checkpoints is not None and self.checkpoints < 1:
-            raise ValueError(f"GradConfig.checkpoints must be None or >= 1, "
-                             f"got {self.checkpoints!r}")  # fmt: skip
+            raise ValueError(
+                f"GradConfig.checkpoints must be None or >= 1, got {self.checkpoints!r}"
+            )
         if self.clip_sharpness is not None and not self.clip_sharpness > 0:
-            raise ValueError(f"GradConfig.clip_sharpness must be None or > 0, "
-                             f"got {self.clip_sharpness!r}")  # fmt: skip
+            raise ValueError(
+                f"GradConfig.clip_sharpness must be None or > 0, got {self.clip_sharpness!r}"
+            )
         if self.gate_width is not None and not self.gate_width > 0:
-            raise ValueError(f"GradConfig.gate_width must be None or > 0 m, "
-                             f"got {self.gate_width!r}")  # fmt: skip
+            raise ValueError(
+                f"GradConfig.gate_width must be None or > 0 m, got {self.gate_width!r}"
+            )
 
     def diffrax_adjoint(self):
         if self.adjoint == "checkpoint":
@@ -224,8 +230,9 @@ class GradConfig(eqx.Module):
         return diffrax.ForwardMode()
 
 
-def smooth_scenario(scenario: Scenario, clip_sharpness: float | None,
-                    gate_width: float | None) -> Scenario:  # fmt: skip
+def smooth_scenario(
+    scenario: Scenario, clip_sharpness: float | None, gate_width: float | None
+) -> Scenario:
     """The scenario with a smooth saturation and L_on switch (None: keep its own)."""
     ctl = scenario.control
     limit = ctl.limit if clip_sharpness is None else ThrustLimit(sharpness=clip_sharpness)
@@ -268,11 +275,13 @@ def _field(s, Y, args):
     y, theta = Y[:N_STATE], Y[THETA]
     f, impulse_rate = _rates(sys, theta, y, obj, implicit)
     dtheta_ds = -1.0 / jnp.minimum(f[ETA], -_MIN_RATE)
-    extra = jnp.concatenate([
-        jnp.ones((1,), f.dtype),
-        impulse_rate,
-        jnp.reshape(_tension_rate(sys, theta, y, obj), (1,)),
-    ])  # fmt: skip
+    extra = jnp.concatenate(
+        [
+            jnp.ones((1,), f.dtype),
+            impulse_rate,
+            jnp.reshape(_tension_rate(sys, theta, y, obj), (1,)),
+        ]
+    )
     return jnp.concatenate([f, extra]) * dtheta_ds
 
 
@@ -283,8 +292,9 @@ def _slack_event():
     return diffrax.Event(cond_fn=slack, root_finder=optx.Newton(rtol=1e-10, atol=1e-12))
 
 
-def solve_case(params: Params, scenario: Scenario, objective: Objective,
-               config: GradConfig) -> dict:  # fmt: skip
+def solve_case(
+    params: Params, scenario: Scenario, objective: Objective, config: GradConfig
+) -> dict:
     """One differentiable retrieval.  Pure and jit/vmap/grad-safe.
 
     Returns a dict of scalars (SI): impulse_{alpha,gamma,c}_Ns (smooth), impulse_Ns (sum),
@@ -355,13 +365,14 @@ def loss_terms(m: dict, objective: Objective) -> dict:
     vib = q[2] ** 2 + q[3] ** 2 + q[4] ** 2 + q[5] ** 2
     terms = {
         "impulse": w.impulse * m["impulse_Ns"],
-        "tension": w.tension * tau * jnp.log1p(m["tension_integral_rad"]
-                                               / objective.tension_window),
+        "tension": w.tension
+        * tau
+        * jnp.log1p(m["tension_integral_rad"] / objective.tension_window),
         "rotation": w.rotation * rot,
         "vibration": w.vibration * vib,
         "time": w.time * m["time_s"],
         "incomplete": w.incomplete * jnp.maximum(m["s_final"] - m["s_end"], 0.0),
-    }  # fmt: skip
+    }
     terms["total"] = sum(terms[k] for k in TERMS)
     return terms
 
@@ -369,12 +380,12 @@ def loss_terms(m: dict, objective: Objective) -> dict:
 def soft_min_tension(m: dict, objective: Objective):
     """T_soft [N]: the log-sum-exp soft minimum of both end tensions over the run."""
     tau = objective.tension_temperature
-    return objective.tension_floor - tau * jnp.log(m["tension_integral_rad"]
-                                                   / objective.tension_window)  # fmt: skip
+    return objective.tension_floor - tau * jnp.log(
+        m["tension_integral_rad"] / objective.tension_window
+    )
 
 
-def case_loss(params: Params, scenario: Scenario, objective: Objective,
-              config: GradConfig):  # fmt: skip
+def case_loss(params: Params, scenario: Scenario, objective: Objective, config: GradConfig):
     """(J, (terms, metrics)) of one retrieval."""
     m = solve_case(params, scenario, objective, config)
     terms = loss_terms(m, objective)
@@ -392,11 +403,23 @@ GAIN_FIELDS = tuple(f"gains.{g}.{t}" for g in _GAIN_NAMES for t in GAIN_TERMS) +
 SCHEDULE_FIELDS = {
     "Exponential": ("schedule.c_tilde",),
     "Uniform": ("schedule.c_tilde",),
-    "LengthRateLaw": ("schedule.c_tilde", "schedule.K_alpha", "schedule.K_gamma",
-                      "schedule.K_c_coeff", "schedule.K_B1"),
-    "Mixed": ("schedule.L1", "schedule.L2", "schedule.law.c_tilde", "schedule.law.K_alpha",
-              "schedule.law.K_gamma", "schedule.law.K_c_coeff", "schedule.law.K_B1"),
-}  # fmt: skip
+    "LengthRateLaw": (
+        "schedule.c_tilde",
+        "schedule.K_alpha",
+        "schedule.K_gamma",
+        "schedule.K_c_coeff",
+        "schedule.K_B1",
+    ),
+    "Mixed": (
+        "schedule.L1",
+        "schedule.L2",
+        "schedule.law.c_tilde",
+        "schedule.law.K_alpha",
+        "schedule.law.K_gamma",
+        "schedule.law.K_c_coeff",
+        "schedule.law.K_B1",
+    ),
+}
 # a tuned field that moves another with it when the two are equal in the preset
 TIES = {"schedule.L1": ("control.L_on",)}
 _TUNABLE_ROOTS = ("gains.", "control.", "schedule.")
@@ -430,8 +453,9 @@ class Tunables(eqx.Module):
             for target in (t, *tied):
                 nodes.append(target)
                 vals.append(values[i])
-        return eqx.tree_at(lambda tree: tuple(n.node(tree) for n in nodes), inputs,
-                           replace=tuple(vals))  # fmt: skip
+        return eqx.tree_at(
+            lambda tree: tuple(n.node(tree) for n in nodes), inputs, replace=tuple(vals)
+        )
 
     def as_dict(self, values) -> dict[str, float]:
         """{field: value} including tied fields (JSON-ready floats)."""
@@ -464,8 +488,9 @@ def tunables(base, fields: Sequence[str] | None = None, *, schedule: bool = Fals
     targets, tied, init, scales = [], [], [], []
     for name in names:
         if not name.startswith(_TUNABLE_ROOTS):
-            raise ValueError(f"cannot tune {name!r}: tunable fields start with "
-                             f"{', '.join(_TUNABLE_ROOTS)}")  # fmt: skip
+            raise ValueError(
+                f"cannot tune {name!r}: tunable fields start with {', '.join(_TUNABLE_ROOTS)}"
+            )
         t = resolve_field(name, base)
         v0 = float(t.get(base))
         ties = []
@@ -481,9 +506,13 @@ def tunables(base, fields: Sequence[str] | None = None, *, schedule: bool = Fals
         tied.append(tuple(ties))
         init.append(v0)
         scales.append(scale)
-    return Tunables(tuple(names), tuple(targets), tuple(tied),
-                    jnp.asarray(init, dtype=jnp.float64),
-                    jnp.asarray(scales, dtype=jnp.float64))  # fmt: skip
+    return Tunables(
+        tuple(names),
+        tuple(targets),
+        tuple(tied),
+        jnp.asarray(init, dtype=jnp.float64),
+        jnp.asarray(scales, dtype=jnp.float64),
+    )
 
 
 # ---- the paper's stability region -------------------------------------------------------
@@ -516,8 +545,9 @@ class StabilityRegion:
     margin: float = 1e-3
 
     @classmethod
-    def along(cls, params: Params, scenario: Scenario, *, margin: float = 1e-3,
-              n: int = 257) -> StabilityRegion:  # fmt: skip
+    def along(
+        cls, params: Params, scenario: Scenario, *, margin: float = 1e-3, n: int = 257
+    ) -> StabilityRegion:
         p = jax.tree.map(lambda a: float(np.asarray(a)), params)
         L_hi = min(float(p.L_initial), float(np.asarray(scenario.control.L_on)))
         L = np.geomspace(float(p.L_final), max(L_hi, float(p.L_final)), n)
@@ -535,16 +565,18 @@ class StabilityRegion:
 
     def gain_values(self, gain) -> np.ndarray:
         """K(nu(L), eta'(L)) at gamma = 0 over the grid."""
-        return np.asarray(jax.vmap(lambda nu, e: gain(nu, e, 0.0))(jnp.asarray(self.nu),
-                                                                  jnp.asarray(self.eta_p)))
+        return np.asarray(
+            jax.vmap(lambda nu, e: gain(nu, e, 0.0))(jnp.asarray(self.nu), jnp.asarray(self.eta_p))
+        )
 
     def deficits(self, gains) -> dict[str, float]:
         """Per condition, how far the gains are below it (<= 0: satisfied): the bounded
         gains in units of K, "K_c" in units of K_c."""
         out = {}
         for name, bound in STABILITY_BOUNDS.items():
-            out[name] = float((1.0 + self.margin) * bound
-                              - np.min(self.gain_values(getattr(gains, name))))  # fmt: skip
+            out[name] = float(
+                (1.0 + self.margin) * bound - np.min(self.gain_values(getattr(gains, name)))
+            )
         need = np.max((-2.0 * self.eta_p + self.margin * self.omega_c) / self.omega_c)
         out["K_c"] = float(need - float(np.asarray(gains.K_c)))
         return out
@@ -554,13 +586,17 @@ class StabilityRegion:
         for name, d in self.deficits(gains).items():
             if d > 0:
                 if name == "K_c":
-                    msgs.append(f"K_c = {float(np.asarray(gains.K_c)):.4g} violates "
-                                f"K_c omega_c + 2 eta' > 0 (needs K_c >= "
-                                f"{float(np.asarray(gains.K_c)) + d:.4g})")  # fmt: skip
+                    msgs.append(
+                        f"K_c = {float(np.asarray(gains.K_c)):.4g} violates "
+                        f"K_c omega_c + 2 eta' > 0 (needs K_c >= "
+                        f"{float(np.asarray(gains.K_c)) + d:.4g})"
+                    )
                 else:
                     bound = STABILITY_BOUNDS[name]
-                    msgs.append(f"{name} falls to {(1 + self.margin) * bound - d:.4g} "
-                                f"<= {bound:.4g} along the retrieval")  # fmt: skip
+                    msgs.append(
+                        f"{name} falls to {(1 + self.margin) * bound - d:.4g} "
+                        f"<= {bound:.4g} along the retrieval"
+                    )
         return msgs
 
 
@@ -617,12 +653,15 @@ def project(values, tset: Tunables, base, *, margin: float = 1e-3) -> np.ndarray
 
 def check_stability(params: Params, scenario: Scenario, *, margin: float = 1e-3) -> None:
     """`ValueError` listing every gain condition the scenario's gains violate."""
-    region = StabilityRegion.along(_nominal((params, scenario))[0], _nominal(
-        (params, scenario))[1], margin=margin)  # fmt: skip
+    region = StabilityRegion.along(
+        _nominal((params, scenario))[0], _nominal((params, scenario))[1], margin=margin
+    )
     bad = region.violations(scenario.control.gains)
     if bad:
-        raise ValueError("gains outside the paper's stability region (L in "
-                         f"[{region.L[0]:.0f}, {region.L[-1]:.0f}] m): " + "; ".join(bad))
+        raise ValueError(
+            "gains outside the paper's stability region (L in "
+            f"[{region.L[0]:.0f}, {region.L[-1]:.0f}] m): " + "; ".join(bad)
+        )
 
 
 # ---- batches of dispersed cases ---------------------------------------------------------
@@ -668,14 +707,17 @@ def case_batch(spec, indices, tset: Tunables) -> CaseBatch:
         if d is None:
             continue
         if d.mode == "absolute":
-            raise ValueError(f"{name!r} is both tuned and dispersed with mode 'absolute'; "
-                             f"use mode 'scale' or 'offset' (relative to the tuned value)")
+            raise ValueError(
+                f"{name!r} is both tuned and dispersed with mode 'absolute'; "
+                f"use mode 'scale' or 'offset' (relative to the tuned value)"
+            )
         if d.mode == "scale":
             mult[:, i] = x[name]
         else:
             off[:, i] = x[name]
-    inputs = jax.tree.map(lambda a: jnp.asarray(a) if isinstance(a, np.ndarray) else a,
-                          batch.inputs)  # fmt: skip
+    inputs = jax.tree.map(
+        lambda a: jnp.asarray(a) if isinstance(a, np.ndarray) else a, batch.inputs
+    )
     return CaseBatch(inputs, jnp.asarray(mult), jnp.asarray(off), idx.copy())
 
 
@@ -688,8 +730,14 @@ def aggregate(losses, cvar: float | None = None):
     return jnp.mean(jnp.sort(losses)[-k:])
 
 
-def batch_loss(x, tset: Tunables, batch: CaseBatch, objective: Objective, config: GradConfig,
-               cvar: float | None = None):  # fmt: skip
+def batch_loss(
+    x,
+    tset: Tunables,
+    batch: CaseBatch,
+    objective: Objective,
+    config: GradConfig,
+    cvar: float | None = None,
+):
     """(J_batch, (losses, terms, metrics)): the aggregated loss over the batch at the
     normalized coordinates x (each case: its dispersed inputs with the tuned values)."""
     values = tset.values(x)
@@ -713,8 +761,14 @@ def _value_and_grad(x, tset, batch, objective, config, cvar):
 _value_and_grad_jit = eqx.filter_jit(_value_and_grad)
 
 
-def value_and_grad(x, tset: Tunables, batch: CaseBatch, objective: Objective,
-                   config: GradConfig, cvar: float | None = None):  # fmt: skip
+def value_and_grad(
+    x,
+    tset: Tunables,
+    batch: CaseBatch,
+    objective: Objective,
+    config: GradConfig,
+    cvar: float | None = None,
+):
     """((J, aux), dJ/dx) of `batch_loss`, jitted: reverse mode through the configured
     adjoint, or forward mode (jax.jacfwd) with adjoint "forward"."""
     return _value_and_grad_jit(x, tset, batch, objective, config, cvar)
@@ -761,8 +815,9 @@ class TuneSettings:
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be > 0, got {v!r}")
         if self.optimizer not in OPTIMIZERS:
-            raise ValueError(f"optimizer must be one of {', '.join(OPTIMIZERS)}, "
-                             f"got {self.optimizer!r}")  # fmt: skip
+            raise ValueError(
+                f"optimizer must be one of {', '.join(OPTIMIZERS)}, got {self.optimizer!r}"
+            )
         if not (isinstance(self.warmup, int) and self.warmup >= 0):
             raise ValueError(f"warmup must be an integer >= 0, got {self.warmup!r}")
         if self.cvar is not None and not 0 < self.cvar <= 1:
@@ -776,8 +831,11 @@ class TuneSettings:
         end = max(self.iterations, self.warmup + 1)
         schedule = optax.warmup_cosine_decay_schedule(
             init_value=0.1 * self.learning_rate if self.warmup else self.learning_rate,
-            peak_value=self.learning_rate, warmup_steps=self.warmup, decay_steps=end,
-            end_value=0.1 * self.learning_rate)  # fmt: skip
+            peak_value=self.learning_rate,
+            warmup_steps=self.warmup,
+            decay_steps=end,
+            end_value=0.1 * self.learning_rate,
+        )
         step = optax.adam(schedule) if self.optimizer == "adam" else optax.sgd(schedule)
         return optax.chain(optax.clip_by_global_norm(self.clip_norm), step)
 
@@ -829,18 +887,24 @@ def _entry(k, J, g, aux, tset, x, seconds, skipped) -> dict:
 def _format_entry(e: dict, total: int) -> str:
     t = e["terms"]
     g = "   n/a" if e["grad_norm"] is None else f"{e['grad_norm']:.2e}"
-    return (f"iter {e['iteration']:3d}/{total}  loss {e['loss']:.5g}  impulse "
-            f"{e['impulse_Ns_mean']:.5g} N s  [I {t['impulse']:.3g} T {t['tension']:.3g} "
-            f"R {t['rotation']:.3g} V {t['vibration']:.3g} t {t['time']:.3g} "
-            f"L {t['incomplete']:.3g}]  |g| {g}  slack {e['slack_cases']}  "
-            f"{e['seconds']:.1f} s" + ("  (step skipped: non-finite)" if e["skipped"] else ""))
+    return (
+        f"iter {e['iteration']:3d}/{total}  loss {e['loss']:.5g}  impulse "
+        f"{e['impulse_Ns_mean']:.5g} N s  [I {t['impulse']:.3g} T {t['tension']:.3g} "
+        f"R {t['rotation']:.3g} V {t['vibration']:.3g} t {t['time']:.3g} "
+        f"L {t['incomplete']:.3g}]  |g| {g}  slack {e['slack_cases']}  "
+        f"{e['seconds']:.1f} s" + ("  (step skipped: non-finite)" if e["skipped"] else "")
+    )
 
 
 def _identity(spec, settings: TuneSettings, objective, config) -> dict:
     s = dataclasses.asdict(settings)
     del s["iterations"]
-    ident = {"spec_hash": spec.spec_hash, "settings": s, "objective": describe(objective),
-             "config": describe(config)}  # fmt: skip
+    ident = {
+        "spec_hash": spec.spec_hash,
+        "settings": s,
+        "objective": describe(objective),
+        "config": describe(config),
+    }
     return json.loads(json.dumps(ident))  # as read back from the checkpoint
 
 
@@ -873,12 +937,25 @@ def _load_spec(spec):
     raise TypeError(f"spec must be a SweepSpec or a path to a TOML spec, got {type(spec)}")
 
 
-def tune(spec, *, fields: Sequence[str] | None = None, schedule: bool = False,
-         train: int | Sequence[int] = 8, iterations: int = 30, learning_rate: float = 0.05,
-         optimizer: str = "adam", warmup: int = 3, clip_norm: float = 10.0,
-         cvar: float | None = None, margin: float = 1e-3, objective: Objective | None = None,
-         config: GradConfig | None = None, checkpoint=None, resume: bool = False,
-         progress: bool | Callable[[dict], None] = True) -> TuneResult:  # fmt: skip
+def tune(
+    spec,
+    *,
+    fields: Sequence[str] | None = None,
+    schedule: bool = False,
+    train: int | Sequence[int] = 8,
+    iterations: int = 30,
+    learning_rate: float = 0.05,
+    optimizer: str = "adam",
+    warmup: int = 3,
+    clip_norm: float = 10.0,
+    cvar: float | None = None,
+    margin: float = 1e-3,
+    objective: Objective | None = None,
+    config: GradConfig | None = None,
+    checkpoint=None,
+    resume: bool = False,
+    progress: bool | Callable[[dict], None] = True,
+) -> TuneResult:
     """Tune gains (and optionally schedule parameters) of a sweep spec's scenario.
 
     Args:
@@ -914,15 +991,25 @@ def tune(spec, *, fields: Sequence[str] | None = None, schedule: bool = False,
     base = base_inputs(spec)
     tset = tunables(base, fields, schedule=schedule)
     idx = tuple(range(train)) if isinstance(train, int) else tuple(int(i) for i in train)
-    settings = TuneSettings(fields=tset.names, train=idx, iterations=iterations,
-                            learning_rate=learning_rate, optimizer=optimizer, warmup=warmup,
-                            clip_norm=clip_norm, cvar=cvar, margin=margin)  # fmt: skip
+    settings = TuneSettings(
+        fields=tset.names,
+        train=idx,
+        iterations=iterations,
+        learning_rate=learning_rate,
+        optimizer=optimizer,
+        warmup=warmup,
+        clip_norm=clip_norm,
+        cvar=cvar,
+        margin=margin,
+    )
     if any(i >= HOLDOUT_OFFSET for i in idx):
         raise ValueError(f"training indices must be < {HOLDOUT_OFFSET} (held-out range)")
     moved = {t.path for ts in tset.tied for t in ts} | set(tset.names)
     if "control.L_on" in moved and config.gate_width is None:
-        raise ValueError("tuning control.L_on (or schedule.L1, which moves it) needs a "
-                         "smooth switch-on: set GradConfig(gate_width=...) (--gate-width)")
+        raise ValueError(
+            "tuning control.L_on (or schedule.L1, which moves it) needs a "
+            "smooth switch-on: set GradConfig(gate_width=...) (--gate-width)"
+        )
     check_stability(*base, margin=margin)
     batch = case_batch(spec, idx, tset)
     opt = settings.optimizer_chain()
@@ -938,15 +1025,21 @@ def tune(spec, *, fields: Sequence[str] | None = None, schedule: bool = False,
         state = read_checkpoint(path)
         if state["identity"] != identity:
             diff = [k for k in identity if state["identity"].get(k) != identity[k]]
-            raise ValueError(f"{path}: checkpoint of a different tuning run "
-                             f"(differs in: {', '.join(diff)})")  # fmt: skip
+            raise ValueError(
+                f"{path}: checkpoint of a different tuning run (differs in: {', '.join(diff)})"
+            )
         x = jnp.asarray(state["x"], dtype=jnp.float64)
         leaves, treedef = jax.tree.flatten(opt_state)
         saved = state["opt_state"]
         if len(saved) != len(leaves):
             raise ValueError(f"{path}: optimizer state does not match the settings")
-        opt_state = jax.tree.unflatten(treedef, [jnp.asarray(v, dtype=jnp.asarray(t).dtype)
-                                                 for v, t in zip(saved, leaves, strict=True)])
+        opt_state = jax.tree.unflatten(
+            treedef,
+            [
+                jnp.asarray(v, dtype=jnp.asarray(t).dtype)
+                for v, t in zip(saved, leaves, strict=True)
+            ],
+        )
         history = state["history"]
         start = state["iteration"]
         if history and history[-1]["grad_norm"] is None:  # a finished run's final entry
@@ -955,8 +1048,10 @@ def tune(spec, *, fields: Sequence[str] | None = None, schedule: bool = False,
             else:
                 history = history[:-1]  # continue: this iterate gets its gradient step
     elif path is not None and path.exists():
-        raise ValueError(f"{path}: checkpoint exists; pass resume=True (--resume) to "
-                         f"continue it or choose another path")  # fmt: skip
+        raise ValueError(
+            f"{path}: checkpoint exists; pass resume=True (--resume) to "
+            f"continue it or choose another path"
+        )
     report = _reporter(progress, iterations)
     for k in range(start, iterations + 1):
         t0 = time.perf_counter()
@@ -970,29 +1065,41 @@ def tune(spec, *, fields: Sequence[str] | None = None, schedule: bool = False,
         entry = _entry(k, J, g, aux, tset, x, time.perf_counter() - t0, not finite)
         if not last and finite:
             updates, opt_state = opt.update(g, opt_state, x)
-            v = project(tset.values(optax.apply_updates(x, updates)), tset, base,
-                        margin=margin)  # fmt: skip
+            v = project(tset.values(optax.apply_updates(x, updates)), tset, base, margin=margin)
             x = tset.coordinates(v)
         history.append(entry)
         if path is not None:
-            _write_checkpoint(path, {
-                "format": CHECKPOINT_FORMAT, "scenario": spec.scenario, "identity": identity,
-                "spec": spec.to_dict(), "fields": list(tset.names),
-                "initial": tset.as_dict(tset.initial), "iteration": k + 1 if not last else k,
-                "x": np.asarray(x).tolist(),
-                "values": tset.as_dict(tset.values(x)),
-                "opt_state": [np.asarray(a).tolist() for a in jax.tree.leaves(opt_state)],
-                "history": history,
-            })  # fmt: skip
+            _write_checkpoint(
+                path,
+                {
+                    "format": CHECKPOINT_FORMAT,
+                    "scenario": spec.scenario,
+                    "identity": identity,
+                    "spec": spec.to_dict(),
+                    "fields": list(tset.names),
+                    "initial": tset.as_dict(tset.initial),
+                    "iteration": k + 1 if not last else k,
+                    "x": np.asarray(x).tolist(),
+                    "values": tset.as_dict(tset.values(x)),
+                    "opt_state": [np.asarray(a).tolist() for a in jax.tree.leaves(opt_state)],
+                    "history": history,
+                },
+            )
         report(entry)
     if not history:
         raise ValueError(f"{path}: the checkpoint holds no iterations")
     done = [e for e in history if np.isfinite(e["loss"]) and not e["skipped"]]
     best = min(done, key=lambda e: e["loss"]) if done else history[-1]
-    return TuneResult(scenario=spec.scenario, initial=tset.as_dict(tset.initial),
-                      final=tset.as_dict(tset.values(x)), best=best["values"],
-                      best_iteration=best["iteration"], history=history, checkpoint=path,
-                      settings=settings)  # fmt: skip
+    return TuneResult(
+        scenario=spec.scenario,
+        initial=tset.as_dict(tset.initial),
+        final=tset.as_dict(tset.values(x)),
+        best=best["values"],
+        best_iteration=best["iteration"],
+        history=history,
+        checkpoint=path,
+        settings=settings,
+    )
 
 
 _loss_only = eqx.filter_jit(batch_loss)
@@ -1018,8 +1125,14 @@ def holdout_indices(n: int) -> np.ndarray:
     return HOLDOUT_OFFSET + np.arange(n, dtype=np.int64)
 
 
-def evaluate(spec, values: Mapping[str, float] | None, indices, *, chunk: int | None = None,
-             progress: bool = False) -> dict:  # fmt: skip
+def evaluate(
+    spec,
+    values: Mapping[str, float] | None,
+    indices,
+    *,
+    chunk: int | None = None,
+    progress: bool = False,
+) -> dict:
     """Forward Monte Carlo of the spec's cases `indices` with the tuned `values` set
     (None: the paper's preset), through `sweep.run_samples`: the paper's hard clip and
     switch-on, and the default `SolverConfig` tolerances (Dopri8, rtol 1e-6, atol 1e-8).
@@ -1028,8 +1141,9 @@ def evaluate(spec, values: Mapping[str, float] | None, indices, *, chunk: int | 
 
     spec = _load_spec(spec)
     new_set = {**spec.set, **(values or {})}
-    ev = dataclasses.replace(spec, set=new_set, solver=SolverSpec(),
-                             samples=max(spec.samples, int(np.max(indices)) + 1))  # fmt: skip
+    ev = dataclasses.replace(
+        spec, set=new_set, solver=SolverSpec(), samples=max(spec.samples, int(np.max(indices)) + 1)
+    )
     return run_samples(ev, np.asarray(indices), chunk=chunk, progress=progress)
 
 
