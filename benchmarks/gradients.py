@@ -102,7 +102,7 @@ def _measure_one(adjoint, batch_size, L_final, repeat, checkpoints, simulate):
     obj = tu.Objective()
     x = jnp.zeros(tset.size)
     fwd = eqx.filter_jit(tu.batch_loss)
-    grad = eqx.filter_jit(tu._value_and_grad)
+    grad = tu.value_and_grad  # jitted; .lower() compiles it ahead of time
     t0 = time.perf_counter()
     jax.block_until_ready(fwd(x, tset, batch, obj, cfg)[0])
     (J, aux), g = grad(x, tset, batch, obj, cfg, None)

@@ -38,10 +38,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from tether_jax import ModelOptions
-from tether_jax.control import _GAIN_NAMES
-from tether_jax.environment import _H0_KM, _RHO0, _SCALE_KM
-from tether_jax.params import K_CONST
-from tether_jax.schedules import Exponential, LengthRateLaw, Mixed, Uniform
+from tether_jax.model import DENSITY_TABLE, K_CONST
+from tether_jax.model import GAIN_NAMES as _GAIN_NAMES
+from tether_jax.model.schedules import Exponential, LengthRateLaw, Mixed, Uniform
 
 PI2 = math.pi**2
 N_STATE = 21
@@ -327,6 +326,7 @@ def atmospheric_density(altitude_m):
     return _RHO0_LIST[i] * math.exp(-(h_km - _H0_KM_LIST[i]) / _SCALE_KM_LIST[i])
 
 
+_H0_KM, _RHO0, _SCALE_KM = DENSITY_TABLE
 _H0_KM_LIST = [float(x) for x in _H0_KM]
 _RHO0_LIST = [float(x) for x in _RHO0]
 _SCALE_KM_LIST = [float(x) for x in _SCALE_KM]

@@ -30,14 +30,9 @@ vector field, itself built with a jacfwd, several times per step), so they run a
 *truncated* retrieval (`paper_params(L_final=...)`, default 3 km) next to explicit
 solvers on the same truncated run, with their own truncated reference.
 
-Three things needed workarounds without touching tether_jax:
+Two things needed workarounds without touching tether_jax, and the counts one public
+extension point:
 
-* `MonitoredSolver` forwards `isinstance` to the wrapped solver (it is an
-  `AbstractWrappedSolver`), so for an implicit inner solver `diffeqsolve` looks up
-  `.root_finder` on the wrapper, which has none: `simulate(..., solver=Kvaerno5())`
-  raises AttributeError.  Here `tether_jax.simulation.MonitoredSolver` is replaced,
-  while tracing only, by a subclass that forwards `root_finder` and
-  `root_find_max_steps`; root-finder tolerances must then be given explicitly.
 * diffrax's default root finder VeryChord flags spurious "Nonlinear solve diverged"
   (the step is then rejected): its contraction-rate test divides two rounding-level
   Newton updates once the predictor is good, which is always so for a linear implicit
@@ -46,7 +41,7 @@ Three things needed workarounds without touching tether_jax:
   Chord is used by default.  For Kvaerno5 (nonlinear implicit part) the effect is
   smaller and Chord, which re-linearises at every stage, costs more per step; both are
   in the full run (Kvaerno5+VeryChord not counted, for time).
-* KenCarp5 (IMEX) needs `MultiTerm(explicit, implicit)` while `_solve` builds one
+* KenCarp5 (IMEX) needs `MultiTerm(explicit, implicit)` while `tether_jax.solve` builds one
   `ODETerm`.  `IMEXSplit` is a wrapped solver that receives that ODETerm and hands
   the inner solver `MultiTerm(ODETerm(f - g), ODETerm(g))`, with g the linear
   longitudinal spring part of the C1/C2 equations (rows A7/A8: omega_c^2 (C1 + C2)
@@ -54,6 +49,10 @@ Three things needed workarounds without touching tether_jax:
   rows C'), which carries the stiff C2 mode exactly: with it removed the largest
   |eigenvalue| of the Jacobian drops from ~57,800 to ~7,520 (the transverse A2/B2
   modes) at 250 m, from ~4,800 to ~630 at 3 km.
+
+* Vector-field evaluations are counted by a longitudinal model registered for the
+  instrumented runs (`tether_jax.model.register_model`): the full model with a counter on
+  its vector field, selected by `ModelOptions(longitudinal="full-counted")`.
 
 Results go to benchmarks/results/solvers_fig2.json (or solvers_fig2_quick.json).
 Timings are wall-clock on a shared machine: compare ratios within one run; the load
@@ -76,7 +75,7 @@ import time
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import diffrax
 import equinox as eqx
@@ -86,10 +85,8 @@ import numpy as np
 import optimistix as optx
 
 import tether_jax as tj
-import tether_jax.simulation as sim
-from tether_jax.monitor import state_norm
-from tether_jax.params import nd_groups, orbit_at
-from tether_jax.system import length
+from tether_jax.model import FullModel, length, nd_groups, orbit_at, register_model
+from tether_jax.solve import state_norm
 
 RESULTS_DIR = Path(__file__).resolve().parent / "results"
 
@@ -234,17 +231,16 @@ def counted(fn, name):
     return wrapped
 
 
-@contextlib.contextmanager
-def patched(module, **attrs):
-    """Temporarily replace module attributes (used while tracing only)."""
-    old = {k: getattr(module, k) for k in attrs}
-    for k, v in attrs.items():
-        setattr(module, k, v)
-    try:
-        yield
-    finally:
-        for k, v in old.items():
-            setattr(module, k, v)
+class CountedFullModel(FullModel):
+    """The full model with its vector-field evaluations counted (as "f")."""
+
+    name: ClassVar[str] = "full-counted"
+
+    def vector_field(self, theta, y, sys):
+        return counted(lambda t, yy, s: FullModel.vector_field(self, t, yy, s), "f")(theta, y, sys)
+
+
+register_model(CountedFullModel())
 
 
 # --------------------------------------------------------------------------------------
@@ -301,19 +297,16 @@ class Config:
 def build(cfg: Config, count: bool = False):
     """(lower_s, compile_s, executable, dynamic args) for one configuration."""
     params = tj.paper_params(L_final=cfg.L_final)
-    scenario = tj.scenarios.fig2()
+    options = tj.ModelOptions(longitudinal="full-counted" if count else "full")
+    scenario = tj.scenarios.fig2(options=options)
     stiff = counted(stiff_longitudinal, "g") if count else stiff_longitudinal
     scfg = tj.SolverConfig(
         solver=cfg.make_solver(stiff), rtol=cfg.rtol, atol=cfg.atol, max_steps=cfg.max_steps
     )
     dyn, static = eqx.partition((params, scenario, scfg), eqx.is_array)
-    fn = jax.jit(lambda d: sim._solve(*eqx.combine(d, static)))
-    patches = {}  # tether_jax.monitor.MonitoredSolver forwards root_finder itself
-    if count:
-        patches["_augmented_field"] = counted(sim._augmented_field, "f")
+    fn = jax.jit(lambda d: tj.solve.solve(*eqx.combine(d, static)))
     t0 = time.perf_counter()
-    with patched(sim, **patches):
-        lowered = fn.lower(dyn)
+    lowered = fn.lower(dyn)
     t1 = time.perf_counter()
     exe = lowered.compile()
     t2 = time.perf_counter()
@@ -323,7 +316,7 @@ def build(cfg: Config, count: bool = False):
 def to_numpy(out):
     status, summary, _hist, _y_end, stats = out
     return (
-        sim.Status(int(np.asarray(status))).name.lower(),
+        tj.Status(int(np.asarray(status))).key,
         {k: float(np.asarray(summary[k])) for k in SUMMARY_KEYS},
         {k: int(np.asarray(v)) for k, v in stats.items()},
     )

@@ -47,7 +47,6 @@ import jax.numpy as jnp
 import numpy as np
 
 import tether_jax as tj
-from tether_jax import system
 
 ROOT = Path(__file__).resolve().parent
 _spec = importlib.util.spec_from_file_location("_solvers", ROOT / "solvers.py")
@@ -170,14 +169,14 @@ def vf_cost_us(scenario, model):
     """Measured cost of one vector-field evaluation [us] (jit, 2000 calls, min of 3)."""
     p = tj.paper_params()
     sc = tj.get_scenario(scenario, options=options(model, 0.0, scenario))
-    sys_ = system.System(p, sc.control, sc.schedule, sc.options)
-    y = system.initial_state(sc.q0).at[16].set(jnp.log(3e3 / p.L_initial))
+    sys_ = model.System(p, sc.control, sc.schedule, sc.options)
+    y = model.initial_state(sc.q0).at[16].set(jnp.log(3e3 / p.L_initial))
     if model.startswith("qs"):
         y = y.at[7].set(1e-9)
 
     def many(y):
         def body(i, acc):
-            return acc + system.vector_field(0.1 + 1e-6 * i, y + 0.0 * acc[0], sys_)
+            return acc + model.vector_field(0.1 + 1e-6 * i, y + 0.0 * acc[0], sys_)
 
         return jax.lax.fori_loop(0, 2000, body, jnp.zeros_like(y))
 

@@ -12,7 +12,7 @@ peak memory is its own max RSS and its device count its own XLA_FLAGS):
 1. Batch-size curve (B = 1 .. 4096; `--devices`, default 2 = both cores).  The samples
    are those of the scenario's sweep spec (examples/sweeps/<scenario>-dispersions.toml,
    with `--options` as its [options]), run exactly as a sweep runs a chunk
-   (`tether_jax.sweep._runner`: `simulate_batch` per device, one thread per device;
+   (`tether_jax.sweep.batch_runner`: `simulate_batch` per device, one thread per device;
    B = 1 is the unbatched `simulate`).  Full retrievals are too long to repeat for every
    B (Fig. 2 ~174k Dopri8 steps), so each run is a *window* of the retrieval: the same
    compiled program as the sweep, integrated to theta = f x (nominal retrieval angle)
@@ -131,7 +131,7 @@ def _timed(fn):
 
 @dataclass(frozen=True)
 class WindowedSolverSpec:
-    """Stands in for `sweep.SolverSpec` in `sweep._runner`: the same solver settings, with
+    """Stands in for `sweep.SolverSpec` in `sweep.batch_runner`: the same solver settings, with
     t1_factor a traced array, so that every window reuses the sweep's compiled program."""
 
     spec: object  # sweep.SolverSpec
@@ -176,7 +176,7 @@ def _batch_runner(spec, batch_size):
     make_s = time.perf_counter() - t0
 
     def run(f):
-        status, _summary, stats = sweep._runner(WindowedSolverSpec(spec.solver, f), devices)(
+        status, _summary, stats = sweep.batch_runner(WindowedSolverSpec(spec.solver, f), devices)(
             *batch.inputs
         )
         return np.asarray(stats["num_steps"])[:batch_size], np.asarray(status)[:batch_size]
@@ -293,7 +293,7 @@ def child_accuracy(payload) -> dict:
 
     import tether_jax as tj
     from tether_jax import sweep
-    from tether_jax.system import System, outputs
+    from tether_jax.model import System, outputs
 
     spec = _load_spec(payload)
     p, sc = sweep.base_inputs(spec)
@@ -363,7 +363,7 @@ def child_vf(payload) -> dict:
     import jax.numpy as jnp
 
     from tether_jax import sweep
-    from tether_jax.system import System, initial_state, vector_field
+    from tether_jax.model import System, initial_state, vector_field
 
     spec = _load_spec(payload)
     p, sc = sweep.base_inputs(spec)
@@ -549,7 +549,7 @@ def run_scipy(spec_dict, acc, args, log) -> dict:
     """The scipy baseline on the window (and Fig. 4's full retrieval with --scipy-full)."""
     from numpy_port import NumpyVectorField
 
-    import tether_jax.system as tsys
+    import tether_jax.model as tsys
     from tether_jax import sweep
 
     spec = sweep.SweepSpec.from_dict({**spec_dict, "options": {}})  # port: default model

@@ -12,6 +12,7 @@ end.
 """
 
 import jax
+import numpy as np
 import pytest
 
 import tether_jax as tj
@@ -22,20 +23,23 @@ jax.config.update("jax_numpy_rank_promotion", "raise")
 # ---- comparisons that do not depend on pytest's or JAX's internals --------------------
 # pytest.approx inspects its arguments with NumPy-protocol attributes that JAX arrays do
 # not all implement, and which attributes it uses changes between pytest releases (9.2
-# reads `expected.flat`).  Tests compare JAX values as Python floats or NumPy arrays; this
-# guard turns a JAX array reaching approx into a clear failure on every pytest version.
+# reads `expected.flat` and fails on a JAX array).  Every comparison goes through NumPy
+# here: JAX arrays (also inside lists, tuples and dicts) become NumPy arrays, 0-d ones
+# Python floats, before pytest sees them, on both sides of `==`.
 _pytest_approx = pytest.approx
 
 
-def _reject_jax(value, role):
-    if isinstance(value, jax.Array):
-        raise TypeError(
-            f"pytest.approx got a JAX array as its {role}: convert it with "
-            f"float(...) or np.asarray(...) first (tests/conftest.py)"
-        )
+def _as_numpy(value):
+    def conv(x):
+        if isinstance(x, jax.Array):
+            a = np.asarray(x)
+            return a.item() if a.ndim == 0 else a
+        return x
+
+    return jax.tree.map(conv, value)
 
 
-class _NoJaxApprox:
+class _NumpyApprox:
     __array_ufunc__ = None  # NumPy defers `array == approx(...)` to __eq__ below
     __array_priority__ = 100
 
@@ -43,8 +47,7 @@ class _NoJaxApprox:
         self.inner = inner
 
     def __eq__(self, actual):
-        _reject_jax(actual, "actual value")
-        return self.inner == actual
+        return self.inner == _as_numpy(actual)
 
     def __ne__(self, actual):
         return not self == actual
@@ -56,8 +59,7 @@ class _NoJaxApprox:
 
 
 def _approx(expected, *args, **kwargs):
-    _reject_jax(expected, "expected value")
-    return _NoJaxApprox(_pytest_approx(expected, *args, **kwargs))
+    return _NumpyApprox(_pytest_approx(_as_numpy(expected), *args, **kwargs))
 
 
 pytest.approx = _approx

@@ -59,7 +59,7 @@ def test_simulate_json_keys(tmp_path, capsys):
     assert set(out["impulse_Ns"]) >= {"alpha", "gamma", "c", "total"}
     assert out["status"] == "solver_failure"  # 300 steps cannot reach 250 m
     assert (tmp_path / "fig2" / "summary.json").exists()
-    from tether_jax.store import read_history_csv
+    from tether_jax.io import read_history_csv
 
     hist = read_history_csv(tmp_path / "fig2" / "history.csv")
     assert hist["L"][0] == pytest.approx(100e3) and hist["t"][0] == 0.0

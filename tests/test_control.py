@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 import tether_jax as tj
-from tether_jax.control import ThrustLimit, control_forces, nondimensional_thrusts
-from tether_jax.params import K_CONST
+from tether_jax.model import K_CONST, ThrustLimit, control_forces, nondimensional_thrusts
 
 
 def test_fig2_gain_values():

@@ -12,9 +12,13 @@
 * A block preceded by the line `<!-- skip-test -->` is not executed: those simulate for
   minutes (full retrievals, sweeps, `reproduce`), compile a gradient (~1.5 min), or start
   a Dask cluster.  Python ones are still compiled (syntax checked).
-* docs/api.md names every public function and class of the package's top level and of
-  the linear, sweep, sweep_store, sweep_report, sweep_cluster, tuning, report and plots
-  modules; docs/cli.md names every command and option of `tether-jax`.
+* docs/api.md names every public name of the package's top level and of the modules of
+  `API_MODULES` (`model`, `model.linear`, `solve`, `sweep`, `sweep.store`,
+  `sweep.report`, `sweep.cluster`, `tuning`, `reports.reproduction`, `plots`, `io`,
+  `progress`): for a module with `__all__`, every name in it (functions, classes and
+  constants alike: a package's names live in its private submodules); otherwise every
+  function and class defined in the module itself.  docs/cli.md names every command and
+  option of `tether-jax`.
 """
 
 import argparse
@@ -33,14 +37,18 @@ SKIP_MARK = "<!-- skip-test -->"
 PYTHON_DOCS = ("api.md", "performance.md")
 FENCE = re.compile(r"^```\s*([\w-]*)\s*$")
 API_MODULES = (
-    "linear",
+    "model",
+    "model.linear",
+    "solve",
     "sweep",
-    "sweep_store",
-    "sweep_report",
-    "sweep_cluster",
+    "sweep.store",
+    "sweep.report",
+    "sweep.cluster",
     "tuning",
-    "report",
+    "reports.reproduction",
     "plots",
+    "io",
+    "progress",
 )
 
 
@@ -144,6 +152,11 @@ def test_cli_example(line, cmd, skipped, workdir, monkeypatch, capsys):
 
 
 def _public_names(module):
+    """The names docs/api.md must give for `module`: its `__all__` if it has one (a
+    package re-exports names defined in its submodules, constants included), else the
+    public functions and classes defined in the module itself."""
+    if hasattr(module, "__all__"):
+        return [n for n in module.__all__ if not n.startswith("_")]
     return [
         n
         for n, o in vars(module).items()
@@ -154,12 +167,10 @@ def _public_names(module):
 
 
 def test_api_reference_is_complete():
-    import tether_jax as tj
-
     text = (DOCS / "api.md").read_text()
-    names = [n for n in tj.__all__ if n != "__version__"]
-    for mod in API_MODULES:
-        names += _public_names(importlib.import_module(f"tether_jax.{mod}"))
+    names = []
+    for mod in ("tether_jax", *(f"tether_jax.{m}" for m in API_MODULES)):
+        names += _public_names(importlib.import_module(mod))
     missing = sorted({n for n in names if not re.search(rf"`{re.escape(n)}\b", text)})
     assert not missing, f"docs/api.md does not document: {', '.join(missing)}"
 

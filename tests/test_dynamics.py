@@ -7,9 +7,8 @@ import numpy as np
 import pytest
 
 import tether_jax as tj
-from tether_jax import dynamics
-from tether_jax.params import nd_groups
-from tether_jax.system import System, initial_state, vector_field
+from tether_jax import model
+from tether_jax.model import System, initial_state, nd_groups, vector_field
 
 
 def _system(paper, options=None):
@@ -51,10 +50,10 @@ def test_unrolled_solve_matches_lapack(setup, paper):
     nd = nd_groups(paper, 3000.0, paper.orbit_rate)
 
     def r(qdd):
-        return dynamics.residual(qdd, 0.0, q, qd, -0.36, nd, jnp.zeros(8), sc.options)
+        return model.residual(qdd, 0.0, q, qd, -0.36, nd, jnp.zeros(8), sc.options)
 
-    M, r0 = dynamics.mass_and_bias(r)
-    x = dynamics.solve_unrolled(M, -r0)
+    M, r0 = model.mass_and_bias(r)
+    x = model.solve_unrolled(M, -r0)
     np.testing.assert_allclose(x, np.linalg.solve(np.asarray(M), -np.asarray(r0)), rtol=1e-10)
     # and the solution really zeroes the (affine) residual
     np.testing.assert_allclose(r(x), 0.0, atol=1e-9 * float(jnp.abs(r0).max()))
@@ -68,7 +67,7 @@ def test_residual_is_affine_in_accelerations(setup, paper):
     a, b = jnp.asarray(rng.normal(size=8)), jnp.asarray(rng.normal(size=8))
 
     def r(x):
-        return dynamics.residual(x, 0.3, q, qd, -0.36, nd, jnp.zeros(8), sc.options)
+        return model.residual(x, 0.3, q, qd, -0.36, nd, jnp.zeros(8), sc.options)
 
     # r(a + b) - r(a) - r(b) + r(0) = 0 for an affine map
     np.testing.assert_allclose(r(a + b) - r(a) - r(b) + r(jnp.zeros(8)), 0.0, atol=1e-9)
@@ -103,7 +102,7 @@ def test_printed_equations_differ_only_through_the_errata(setup, paper):
     q, qd = ys[3, :8], ys[3, 8:16]
 
     def rows(opt, eta_pp):
-        return np.asarray(dynamics.residual(qdd, eta_pp, q, qd, -0.36, nd, jnp.zeros(8), opt))
+        return np.asarray(model.residual(qdd, eta_pp, q, qd, -0.36, nd, jnp.zeros(8), opt))
 
     corrected, printed = tj.ModelOptions(), tj.ModelOptions.printed()
     r_c, r_p = rows(corrected, 0.1), rows(printed, 0.1)
@@ -119,7 +118,7 @@ def test_end_strains_match_strain_field():
     # eps(xi) = C1 + 3 C2 xi^2 + (U_xi^2 + W_xi^2)/2 evaluated directly
     rng = np.random.default_rng(3)
     q = rng.normal(size=8) * 1e-3
-    eps0, eps1 = dynamics.end_strains(jnp.asarray(q))
+    eps0, eps1 = model.end_strains(jnp.asarray(q))
     a1, a2, b1, b2, c1, c2 = q[2:]
 
     def eps(xi):

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 import tether_jax as tj
-from tether_jax import environment as env
-from tether_jax.params import orbit_at
+from tether_jax.model import _environment as env
+from tether_jax.model import orbit_at
 
 
 @pytest.mark.parametrize(

@@ -33,9 +33,14 @@ import numpy as np
 import pytest
 import reference_lagrangian as ref
 
-from tether_jax.dynamics import residual, solve_accelerations
-from tether_jax.options import ModelOptions
-from tether_jax.params import NDGroups, nd_groups, paper_params
+from tether_jax.model import (
+    ModelOptions,
+    NDGroups,
+    nd_groups,
+    paper_params,
+    residual,
+    solve_accelerations,
+)
 
 K = math.sqrt(2.0) / math.pi
 PI2 = math.pi**2

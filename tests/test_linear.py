@@ -20,12 +20,28 @@ from scipy.signal import argrelextrema
 
 import tether_jax as tj
 from tether_jax import linear
-from tether_jax.control import Gain, fig2_gains, fig4_gains
-from tether_jax.dynamics import A1, A2, ALPHA, B1, B2, C1, C2, GAMMA
-from tether_jax.params import K_CONST, NDGroups
-from tether_jax.scenarios import FIG2_Q0, Scenario
-from tether_jax.schedules import Exponential
-from tether_jax.system import QD, Control, System, initial_state, vector_field
+from tether_jax.model import (
+    A1,
+    A2,
+    ALPHA,
+    B1,
+    B2,
+    C1,
+    C2,
+    GAMMA,
+    K_CONST,
+    QD,
+    Control,
+    Gain,
+    NDGroups,
+    System,
+    fig2_gains,
+    fig4_gains,
+    initial_state,
+    vector_field,
+)
+from tether_jax.model.scenarios import FIG2_Q0, Scenario
+from tether_jax.model.schedules import Exponential
 
 k = K_CONST
 PI2 = math.pi**2

@@ -9,8 +9,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 # the only places the formatter is turned off, and why (docs/architecture.md, "Style")
 FORMAT_EXCEPTIONS = {
-    "tether_jax/dynamics.py": "A1-A8 transcription, row layout of the paper",
-    "tether_jax/environment.py": "Vallado's Table 8-4, three columns",
+    "tether_jax/model/_equations.py": "A1-A8 transcription, row layout of the paper",
+    "tether_jax/model/_environment.py": "Vallado's Table 8-4, three columns",
     "benchmarks/numpy_port.py": "the NumPy port of the A1-A8 transcription",
 }
 

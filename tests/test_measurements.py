@@ -9,7 +9,7 @@ import pytest
 
 import tether_jax  # noqa: F401  (float64)
 from tether_jax import measurements as ms
-from tether_jax.control import fig4_gains, nondimensional_thrusts
+from tether_jax.model import fig4_gains, nondimensional_thrusts
 
 S2PI = math.sqrt(2.0) * math.pi
 

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import tether_jax as tj
-from tether_jax.schedules import Mixed
+from tether_jax.model.schedules import Mixed
 
 
 def _h(result):
@@ -160,8 +160,8 @@ def test_eq18_from_start_rotations_stable(eq18_result):
 
 
 def test_fig4_succeeds_with_noisy_measurements(paper, fig4_result):
-    from tether_jax.measurements import SensorNoise
-    from tether_jax.system import Control
+    from tether_jax.model import Control
+    from tether_jax.model.measurements import SensorNoise
 
     # small sensor errors: 1e-5 rad on the bowing angles and rotations, 1 cm on the
     # range, 1e-4 per rad on the rate channels, plus a 2e-6 rad bias on the angles

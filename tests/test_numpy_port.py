@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import tether_jax as tj
-from tether_jax.system import System, initial_state, thrusts, vector_field
+from tether_jax.model import System, initial_state, thrusts, vector_field
 
 ROOT = Path(__file__).resolve().parents[1]
 _spec = importlib.util.spec_from_file_location("numpy_port", ROOT / "benchmarks/numpy_port.py")

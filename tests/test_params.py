@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import tether_jax as tj
-from tether_jax.params import nd_groups_at_length
+from tether_jax.model import nd_groups_at_length
 
 
 def test_paper_preset_values(paper):

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 import tether_jax as tj
-from tether_jax import report
+from tether_jax.reports import reproduction as report
 
 ROOT = Path(__file__).resolve().parents[1]
 NUM = re.compile(r"-?\d[\d,]*\.?\d*(?:e[-+]?\d+)?")
@@ -53,3 +53,13 @@ def test_readme_table_matches_code(summaries):
     readme = (ROOT / "README.md").read_text()
     block = readme.split(report.README_START, 1)[1].split(report.README_END, 1)[0].strip()
     _same(block, report.readme_table(summaries))
+
+
+def test_committed_tuning_report_is_what_its_generator_writes(monkeypatch):
+    """docs/tuning.md is rendered from the committed per-scenario summary.json files
+    (`tether-jax tune-report`); re-rendering them gives the committed text."""
+    from tether_jax.reports.tuning_doc import render_report
+
+    monkeypatch.chdir(ROOT)  # the report's paths are relative to the repository
+    text = render_report(Path("docs/tuning.md"), Path("docs/figures/tuning"))
+    assert text == (ROOT / "docs" / "tuning.md").read_text()

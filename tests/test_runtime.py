@@ -10,7 +10,8 @@ import pytest
 
 import tether_jax as tj
 from tether_jax import _runtime
-from tether_jax.simulation import SolverConfig, _float_leaves_as_arrays, solve
+from tether_jax.solve import SolverConfig, solve
+from tether_jax.solve._simulate import _float_leaves_as_arrays
 
 CALLBACK = re.compile(r"callback", re.IGNORECASE)
 
@@ -25,13 +26,29 @@ def test_cache_folder_from_the_environment(tmp_path):
 
 
 def test_equinox_error_mode_defaults_to_nan_and_respects_the_user():
+    import types
+
+    errors = types.SimpleNamespace(EQX_ON_ERROR="raise")  # equinox imported first
     env = {}
-    _runtime.set_equinox_error_mode(env)
-    assert env["EQX_ON_ERROR"] == "nan"
-    env = {"EQX_ON_ERROR": "raise"}
-    _runtime.set_equinox_error_mode(env)
-    assert env["EQX_ON_ERROR"] == "raise"
-    assert os.environ.get("EQX_ON_ERROR") in ("nan", "raise", "off", "breakpoint")
+    _runtime.set_equinox_error_mode(env, {"equinox._errors": errors})
+    assert env["EQX_ON_ERROR"] == "nan" and errors.EQX_ON_ERROR == "nan"
+    env, errors.EQX_ON_ERROR = {"EQX_ON_ERROR": "raise"}, "raise"  # the user's choice
+    _runtime.set_equinox_error_mode(env, {"equinox._errors": errors})
+    assert env["EQX_ON_ERROR"] == "raise" and errors.EQX_ON_ERROR == "raise"
+
+
+def test_import_order_does_not_matter_for_the_error_mode():
+    """A script sorted by isort imports equinox before tether_jax: the programs must still
+    be free of host callbacks (equinox's mode is set after its import too)."""
+    import subprocess
+    import sys
+
+    code = "import equinox, equinox._errors as e, tether_jax; print(e.EQX_ON_ERROR)"
+    env = {k: v for k, v in os.environ.items() if k != "EQX_ON_ERROR"}
+    env["TETHER_JAX_CACHE_DIR"] = "off"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "nan" and "Warning" not in r.stderr
 
 
 @pytest.mark.parametrize("name, longitudinal", [("fig4", "full"), ("fig2", "quasi_static")])

@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 import tether_jax as tj
-from tether_jax.control import Gain, Gains
-from tether_jax.system import Control
+from tether_jax.model import Control, Gain, Gains
 
 SHORT = dict(rtol=1e-6, atol=1e-8, n_save=201)
 
@@ -86,7 +85,7 @@ def test_slack_event_stops_the_run():
     L_slack = float(r.summary["slack_length_m"])
     assert 20e3 < L_slack <= 100e3
     # at the event, the minimum end strain is zero to root-finding precision
-    from tether_jax.dynamics import end_strains
+    from tether_jax.model import end_strains
 
     eps = end_strains(r.final_state[:8])
     assert min(float(eps[0]), float(eps[1])) == pytest.approx(0.0, abs=1e-9)
@@ -238,7 +237,7 @@ def test_invalid_inputs_inside_compiled_code_are_a_status_without_steps(to_30km)
     full solve), and the other members are unaffected."""
     import equinox as eqx
 
-    from tether_jax.simulation import solve
+    from tether_jax.solve import solve
 
     sc = tj.get_scenario("fig2")
     cfg = tj.SolverConfig(n_save=11)

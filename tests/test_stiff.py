@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 import tether_jax as tj
-from tether_jax import dynamics, fast_mode, linear, system
-from tether_jax.params import NDGroups, nd_groups
+from tether_jax import linear, model
+from tether_jax.model import NDGroups, _equations, nd_groups
 
 P = tj.paper_params()
 QS = tj.ModelOptions(longitudinal="quasi_static")
@@ -22,7 +22,7 @@ QS = tj.ModelOptions(longitudinal="quasi_static")
 
 def _ctx(L, eta_p=0.0, F=0.0):
     nd = nd_groups(P, L, P.orbit_rate, F, 1.0)
-    return system.Context(None, jnp.asarray(L), nd, jnp.asarray(eta_p), jnp.asarray(1.0))
+    return model.Context(None, jnp.asarray(L), nd, jnp.asarray(eta_p), jnp.asarray(1.0))
 
 
 # ---- Kelvin-Voigt -------------------------------------------------------------------------
@@ -38,9 +38,9 @@ def test_strain_energy_forces_are_the_elastic_terms_of_A3_A8(L):
     z = jnp.zeros(8)
     for _ in range(3):
         q = jnp.asarray(rng.normal(size=8) * [1, 0.1, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-4])
-        r = lambda g: dynamics.residual(z, 0.0, q, z, 0.0, g, z, tj.ModelOptions())  # noqa: E731
+        r = lambda g: model.residual(z, 0.0, q, z, 0.0, g, z, tj.ModelOptions())  # noqa: E731
         elastic = r(nd) - r(nd0)
-        from_energy = dynamics.strain_forces(q, dynamics.strain_field(q, dynamics._KV_XI), nd)
+        from_energy = model.strain_forces(q, model.strain_field(q, _equations._KV_XI), nd)
         np.testing.assert_allclose(from_energy, elastic, rtol=0, atol=1e-12 * np.abs(elastic).max())
 
 
@@ -51,16 +51,16 @@ def _modal_energy_decay(kelvin_voigt: bool, tau=0.5, L=100e3, n_rad=2.0):
     sys_ = linear.fixed_length_system(p, tj.ModelOptions(kelvin_voigt=kelvin_voigt))
     nd = linear.circular_groups(p, L)
     q_eq = jnp.asarray(linear.nominal_state(*linear.equilibrium_from_groups(nd)))
-    ctx = system.Context(None, jnp.asarray(L), nd, jnp.asarray(0.0), jnp.asarray(1.0))
-    M, _, K, _ = fast_mode.longitudinal_block(ctx)
+    ctx = model.Context(None, jnp.asarray(L), nd, jnp.asarray(0.0), jnp.asarray(1.0))
+    M, _, K, _ = model.longitudinal_block(ctx)
     M, K = np.asarray(M, float), np.asarray(K, float)
     w2, vecs = np.linalg.eig(np.linalg.solve(M, K))
     i = int(np.argmin(w2.real))
     phi = vecs[:, i].real / vecs[0, i].real
-    y0 = system.initial_state(q_eq.at[6:8].add(1e-6 * jnp.asarray(phi)))
+    y0 = model.initial_state(q_eq.at[6:8].add(1e-6 * jnp.asarray(phi)))
     ts = jnp.linspace(0.0, n_rad, 801)
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(system.vector_field),
+        diffrax.ODETerm(model.vector_field),
         diffrax.Dopri8(),
         0.0,
         n_rad,
@@ -96,8 +96,8 @@ def test_kelvin_voigt_is_off_by_default_and_validated():
     assert not tj.ModelOptions().kelvin_voigt
     with pytest.raises(ValueError, match="kv_retardation_time"):
         tj.paper_params(kv_retardation_time=-1.0)
-    assert tj.params.retardation_time(1e-3, 1.0) == pytest.approx(P.kv_retardation_time)
-    assert tj.params.retardation_time(0.02, 5.0) == pytest.approx(0.02 / (10 * np.pi))
+    assert model.retardation_time(1e-3, 1.0) == pytest.approx(P.kv_retardation_time)
+    assert model.retardation_time(0.02, 5.0) == pytest.approx(0.02 / (10 * np.pi))
 
 
 # ---- the fast mode ------------------------------------------------------------------------
@@ -113,11 +113,11 @@ def test_longitudinal_block_matches_the_residual(L):
     z = jnp.zeros(8)
 
     def rows(qdd, qd, qq):
-        r = dynamics.residual(qdd, 0.0, qq, qd, ep, nd, z, tj.ModelOptions())
+        r = model.residual(qdd, 0.0, qq, qd, ep, nd, z, tj.ModelOptions())
         return jnp.stack([r[6], r[6] - nd.nu * r[7]])
 
     Mr, Dr, Kr = jax.jacfwd(rows, argnums=(0, 1, 2))(z, z, q)
-    M, D, K, _ = fast_mode.longitudinal_block(_ctx(L, ep, F))
+    M, D, K, _ = model.longitudinal_block(_ctx(L, ep, F))
     for got, want in ((M, Mr), (D, Dr), (K, Kr)):
         want = np.asarray(want)[:, 6:8]
         np.testing.assert_allclose(np.asarray(got, float), want, rtol=1e-9, atol=1e-12)
@@ -133,7 +133,7 @@ def test_fast_mode_matches_the_linearized_eigenvalue(L, controlled):
     lin = linear.linearize(P, L, eta_p=-0.36, gains=gains)
     ev = np.linalg.eigvals(np.asarray(lin.A))
     lam = ev[np.argmax(ev.imag)]
-    omega, s, m, d = fast_mode.fast_mode(_ctx(L, -0.36), 0.0)
+    omega, s, m, d = model.fast_mode(_ctx(L, -0.36), 0.0)
     ctrl = (
         1.0 * np.sqrt(float(linear.circular_groups(P, L).omega_c2)) * s**2 / m
         if controlled
@@ -145,9 +145,9 @@ def test_fast_mode_matches_the_linearized_eigenvalue(L, controlled):
 
 def test_frequency_ratio_and_option_validation():
     sc = tj.get_scenario("fig2")
-    sys_ = system.System(P, sc.control, sc.schedule, sc.options)
-    y = system.initial_state(sc.q0)
-    r100 = float(fast_mode.frequency_ratio(sys_, 0.0, y))
+    sys_ = model.System(P, sc.control, sc.schedule, sc.options)
+    y = model.initial_state(sc.q0)
+    r100 = float(model.frequency_ratio(sys_, 0.0, y))
     nf = linear.natural_frequencies(P, 100e3)
     assert r100 == pytest.approx(nf["longitudinal_2"] / nf["longitudinal_1"], rel=1e-2)
     with pytest.raises(ValueError, match="longitudinal"):

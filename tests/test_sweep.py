@@ -27,7 +27,8 @@ import numpy as np
 import pytest
 
 import tether_jax as tj
-from tether_jax import cli, sweep, sweep_cli, sweep_report, sweep_store
+from tether_jax import cli, sweep
+from tether_jax.cli import _sweep as sweep_cli
 from tether_jax.sweep import (
     Grid,
     LogNormal,
@@ -39,7 +40,9 @@ from tether_jax.sweep import (
     TruncNormal,
     Uniform,
 )
-from tether_jax.sweep_store import StoreError, SweepStore
+from tether_jax.sweep import report as sweep_report
+from tether_jax.sweep import store as sweep_store
+from tether_jax.sweep.store import StoreError, SweepStore
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -639,7 +642,7 @@ def test_store_crash_points_never_lose_or_duplicate(spec, tmp_path, monkeypatch)
     with SweepStore.create_or_resume(out, spec) as st:
         assert not any(p.name.startswith(".tmp-") for p in out.iterdir())  # cleaned
         monkeypatch.setattr(
-            sweep_store, "_write_atomic", lambda *a: (_ for _ in ()).throw(KeyboardInterrupt)
+            sweep_store, "write_bytes_atomic", lambda *a: (_ for _ in ()).throw(KeyboardInterrupt)
         )
         with pytest.raises(KeyboardInterrupt):
             st.commit(fake_columns([2, 3]), spec)

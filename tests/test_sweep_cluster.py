@@ -27,10 +27,12 @@ pytest.importorskip("distributed")
 
 from test_sweep import SHORT_TOML, assert_columns_equal, short_dict, table_columns  # noqa: E402
 
-from tether_jax import cli, sweep, sweep_cluster, sweep_store  # noqa: E402
-from tether_jax.sweep import ChunkMemoryError, SolverSpec, SweepSpec  # noqa: E402
-from tether_jax.sweep_cluster import ClusterError  # noqa: E402
-from tether_jax.sweep_store import SweepStore  # noqa: E402
+from tether_jax import cli, sweep  # noqa: E402
+from tether_jax.sweep import ChunkMemoryError, SolverSpec, SweepSpec, _devices, _execute  # noqa: E402  # noqa: E402
+from tether_jax.sweep import cluster as sweep_cluster  # noqa: E402
+from tether_jax.sweep import store as sweep_store  # noqa: E402
+from tether_jax.sweep.cluster import ClusterError  # noqa: E402
+from tether_jax.sweep.store import SweepStore  # noqa: E402
 
 ABSURD = 10**9
 
@@ -301,21 +303,21 @@ def kill_mid_solve_plugin(first: int, log: Path, marker: Path, delay: float = KI
     """A worker plugin that logs ("key pid event time") each chunk a worker starts executing
     ("start") and the start and end of its solve ("solve", "solved"), and SIGKILLs its own
     worker process `delay` s after the solve of the chunk starting at `first` started,
-    the first time that chunk runs.  It wraps `sweep._runner` on the worker, so the solve
-    is the chunk's real, compiled one; a worker that has not run a chunk yet first runs
-    the solve once to compile it ("compile"), so that the kill lands in the integration,
-    not in the compilation.  (A local class: pickled by value.)"""
+    the first time that chunk runs.  It wraps `sweep._execute.batch_runner` on the
+    worker, so the solve is the chunk's real, compiled one; a worker that has not run a
+    chunk yet first runs the solve once to compile it ("compile"), so that the kill lands
+    in the integration, not in the compilation.  (A local class: pickled by value.)"""
     from distributed import WorkerPlugin
 
     prefix = sweep_cluster.chunk_key(first, "")
 
     class KillMidSolve(WorkerPlugin):
         def setup(self, worker):
-            self.key, self.real = "", sweep._runner
-            sweep._runner = self.runner
+            self.key, self.real = "", _execute.batch_runner
+            _execute.batch_runner = self.runner
 
         def teardown(self, worker):
-            sweep._runner = self.real
+            _execute.batch_runner = self.real
 
         def transition(self, key, start, finish, **kwargs):
             if finish == "executing" and str(key).startswith(sweep_cluster.KEY_PREFIX):
@@ -327,7 +329,7 @@ def kill_mid_solve_plugin(first: int, log: Path, marker: Path, delay: float = KI
                 f.write(f"{self.key} {os.getpid()} {event} {time.time():.3f}\n")
 
         def runner(self, solver, devices):
-            warm = (solver, devices) in sweep._RUNNERS
+            warm = (solver, devices) in _devices._RUNNERS
             run = self.real(solver, devices)
 
             def solve(*inputs):

@@ -24,7 +24,7 @@ import pytest
 import tether_jax as tj
 from tether_jax import sweep
 from tether_jax import tuning as tu
-from tether_jax.system import System, initial_state, vector_field, vector_field_and_thrusts
+from tether_jax.model import System, initial_state, vector_field, vector_field_and_thrusts
 
 FIELDS = (
     "gains.K_0.const",
@@ -150,7 +150,7 @@ def test_gradient_matches_central_finite_differences(short_case):
         tj.Params(L_final=jnp.asarray(15e3), thrust_limit=jnp.asarray(2.0)), tj.get_scenario("fig4")
     )
     assert float(np.nanmax(np.abs(np.asarray(r.history["T_alpha"])))) == pytest.approx(2.0)
-    f = lambda z: float(tu._loss_only(z, tset, batch, OBJECTIVE, cfg)[0])  # noqa: E731
+    f = lambda z: float(tu.loss_only(z, tset, batch, OBJECTIVE, cfg)[0])  # noqa: E731
     h = 1e-4
     rng = np.random.default_rng(0)
     dirs = [v / np.linalg.norm(v) for v in rng.normal(size=(2, tset.size))]

@@ -9,8 +9,6 @@ Three settings, each a documented effect on the whole Python process (docs/perfo
   increasing) are otherwise host callbacks, and JAX never writes a program with a host
   callback to its persistent compilation cache; with "nan" a failed check gives NaN,
   which the solve reports as a status, like every other failure inside compiled code.
-  It must be set before equinox is first imported; if equinox came first, a warning
-  says so.
 * JAX's persistent compilation cache, in a per-user folder (`default_cache_dir`), so a
   program compiled once is reused by later processes (the CLI, the notebooks, the test
   suite).  `TETHER_JAX_CACHE_DIR=/some/folder` moves it, `TETHER_JAX_CACHE_DIR=off`
@@ -36,21 +34,20 @@ MIN_COMPILE_TIME_S = 0.1
 MAX_CACHE_BYTES = 4 * 1024**3
 
 
-def set_equinox_error_mode(environ=os.environ) -> None:
-    """Default `EQX_ON_ERROR` to "nan" (see the module docstring); warn when equinox was
-    imported before with another mode, so that programs cannot be cached."""
+def set_equinox_error_mode(environ=os.environ, modules=sys.modules) -> None:
+    """Default `EQX_ON_ERROR` to "nan" (see the module docstring) unless the user set it.
+
+    equinox reads the variable once, at its import, into `equinox._errors.EQX_ON_ERROR`,
+    which its checks read when a program is traced (equinox 0.11 to 0.13); when equinox
+    was imported first (any script sorted by isort imports it before tether_jax), that
+    value is set too, so the import order does not matter."""
     if "EQX_ON_ERROR" in environ:
         return
     environ["EQX_ON_ERROR"] = "nan"
-    config = sys.modules.get("equinox._config")
-    if config is not None and getattr(config, "EQX_ON_ERROR", "nan") != "nan":
-        warnings.warn(
-            "equinox was imported before tether_jax, so its runtime checks stay host "
-            "callbacks and JAX will not write tether_jax's programs to the persistent "
-            "compilation cache (every process compiles them again); import tether_jax "
-            "first or set EQX_ON_ERROR=nan",
-            stacklevel=3,
-        )
+    for name in ("equinox._config", "equinox._errors"):
+        module = modules.get(name)
+        if module is not None and hasattr(module, "EQX_ON_ERROR"):
+            module.EQX_ON_ERROR = "nan"
 
 
 def default_cache_dir(environ=os.environ) -> Path:

@@ -18,6 +18,12 @@ PANELS = (
 )
 
 
+def pyplot():
+    """matplotlib.pyplot for figures written to files (the headless Agg backend)."""
+    matplotlib.use("Agg")
+    return plt
+
+
 def _valid(history):
     h = {k: np.asarray(v) for k, v in history.items()}
     keep = np.isfinite(h["t"])

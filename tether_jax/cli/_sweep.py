@@ -1,0 +1,187 @@
+"""Command-line verbs of the sweeps: `tether-jax sweep SPEC` and `tether-jax report RESULTS`.
+
+`add_commands(subparsers)` registers both on the `add_subparsers()` object of the main
+parser.  Bad input raises `ValueError` subclasses (spec, store, report errors), which the
+main entry point prints as one line with exit code 2; a chunk failing on a Dask cluster
+(`--cluster`) is one line with exit code 1.  Ctrl-C leaves every committed chunk in the
+store and the same command resumes.  Warnings (a damaged part moved aside and recomputed,
+more than `sweep.INVALID_WARN_FRACTION` invalid rows) are one line each on stderr.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from .. import sweep
+from ..sweep import report as sweep_report
+from ._args import positive_int, set_cpu_devices
+
+
+def default_out(spec_path) -> Path:
+    """out/sweeps/<spec file name without .toml>."""
+    return Path("out") / "sweeps" / Path(spec_path).stem
+
+
+def _run(spec, out, args):
+    """The embedded run, or the Dask one with --cluster (imported only then); None when a
+    chunk failed on the cluster (printed as one line)."""
+
+    if args.cluster is None:
+        return sweep.run_sweep(
+            spec, out, samples=args.samples, chunk=args.chunk, progress=args.progress
+        )
+
+    from ..sweep import cluster as sweep_cluster  # imports Dask: only with --cluster
+
+    if args.cluster == sweep_cluster.LOCAL:  # the workers share this machine's memory
+        s = sweep.with_overrides(spec, samples=args.samples, chunk=args.chunk)
+        sweep.check_chunk_memory(s.chunk, s.solver, rows=max(s.chunk, 2))
+    try:
+        with sweep_cluster.connect(args.cluster) as client:
+            return sweep_cluster.run_sweep_cluster(
+                spec, out, client, samples=args.samples, chunk=args.chunk, progress=args.progress
+            )
+    except sweep_cluster.ChunkFailedError as e:  # a runtime failure, not bad input
+        print(f"tether-jax: error: {e}", file=sys.stderr)
+        return None
+
+
+def cmd_sweep(args) -> int:
+    if args.cluster is not None and args.cpu_devices is not None:
+        raise ValueError(
+            "--cpu-devices applies to the embedded run; with --cluster each "
+            "worker uses its own devices"
+        )
+    set_cpu_devices(args.cpu_devices)
+
+    spec = sweep.load_spec(args.spec)
+    out = Path(args.out) if args.out else default_out(args.spec)
+    try:
+        run = _run(spec, out, args)
+    except KeyboardInterrupt:
+        print(
+            f"tether-jax: sweep interrupted; committed chunks are kept in {out}/ and "
+            f"the same command resumes",
+            file=sys.stderr,
+        )
+        raise
+    if run is None:  # a chunk failed on the cluster (reported)
+        return 1
+    result = {
+        "store": str(run.path),
+        "samples": run.samples,
+        "already_done": run.done_before,
+        "computed": run.computed,
+        "chunks": run.chunks,
+        "chunk": run.chunk,
+        "devices": run.devices,
+        "workers": run.workers,
+        "cluster": run.cluster,
+        "seconds": round(run.seconds, 3),
+        "samples_per_second": None if run.computed == 0 else round(run.rate, 4),
+        "status_counts": run.status_counts,
+        "invalid": run.invalid,
+        "invalid_fraction": round(run.invalid_fraction, 6),
+        "repaired_parts": run.repaired,
+        "warning": run.warning,
+    }
+    if run.warning is not None:
+        print(f"tether-jax: warning: {run.warning}", file=sys.stderr)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        counts = ", ".join(f"{k} {v}" for k, v in run.status_counts.items() if v) or "none"
+        where = f"{run.devices} device(s)"
+        if run.cluster is not None:
+            where += f" of {run.workers} Dask worker(s) at {run.cluster}"
+        print(
+            f"sweep {spec.scenario}: {run.samples} samples in {run.path}/ "
+            f"({run.done_before} already there, {run.computed} computed in {run.chunks} "
+            f"chunk(s) of {run.chunk} on {where}, {run.seconds:.1f} s)"
+        )
+        print(f"  this run: {counts}")
+        print(f"  report: tether-jax report {run.path}")
+    return 0
+
+
+def cmd_report(args) -> int:
+    path, stats = sweep_report.write_report_and_statistics(
+        args.results, args.out, x=args.x, y=args.y, color=args.color, worst=args.worst
+    )
+    q = stats["quantiles_reached"].get("impulse_total_Ns", {})
+    warning = sweep_report.invalid_note(stats)
+    if warning is not None:
+        print(f"tether-jax: warning: {args.results}: {warning}", file=sys.stderr)
+    if args.json:
+        print(
+            json.dumps(
+                {
+                    "report": str(path),
+                    "samples": stats["samples"],
+                    "p_slack": stats["p_slack"],
+                    "impulse_total_Ns_median": q.get("q50"),
+                    "invalid_fraction": stats["invalid_fraction"],
+                }
+            )
+        )
+    else:
+        lo, hi = stats["p_slack_ci95"]
+        med = "n/a (none reached)" if "q50" not in q else f"{q['q50']:.5g} N s"
+        print(
+            f"{stats['samples']} samples; P(slack) = {stats['p_slack']:.4g} "
+            f"[{lo:.3g}, {hi:.3g}]; median total impulse (reached) {med}"
+        )
+        print(f"  wrote {path} (+ PNGs, summary.json)")
+    return 0
+
+
+def add_commands(subparsers) -> None:
+    """Register `sweep` and `report` on an argparse subparsers object."""
+    s = subparsers.add_parser("sweep", help="run or resume a Monte Carlo sweep (TOML spec)")
+    s.add_argument("spec", help="sweep spec (TOML), e.g. examples/sweeps/fig4-dispersions.toml")
+    s.add_argument(
+        "--samples",
+        type=positive_int,
+        default=None,
+        help="number of samples (overrides the spec; more extends a store)",
+    )
+    s.add_argument(
+        "--out", default=None, help="results store folder (default: out/sweeps/<spec name>/)"
+    )
+    s.add_argument(
+        "--chunk",
+        type=positive_int,
+        default=None,
+        help="samples per vmapped batch (overrides the spec; bounds memory)",
+    )
+    s.add_argument(
+        "--cpu-devices",
+        type=positive_int,
+        default=None,
+        dest="cpu_devices",
+        help="split the CPU into N JAX devices and shard each chunk over them",
+    )
+    s.add_argument(
+        "--cluster",
+        default=None,
+        metavar="ADDRESS|local",
+        help="run the chunks as Dask tasks: 'local' starts 2 worker processes here, an "
+        "address (tcp://host:8786) joins a running scheduler (needs the 'cluster' extra)",
+    )
+    s.add_argument(
+        "--no-progress", action="store_false", dest="progress", help="hide the progress bar"
+    )
+    s.add_argument("--json", action="store_true", help="print the outcome as one JSON object")
+    s.set_defaults(func=cmd_sweep, progress=True)
+
+    r = subparsers.add_parser("report", help="statistics and plots of a sweep's results")
+    r.add_argument("results", help="sweep store folder (or one Parquet file)")
+    r.add_argument("--out", default=None, help="report folder (default: RESULTS/_report/)")
+    r.add_argument("--x", default=None, help="input on the map's x axis (default: 1st)")
+    r.add_argument("--y", default=None, help="input on the map's y axis (default: 2nd)")
+    r.add_argument("--color", default="impulse_total_Ns", help="outcome colouring the map")
+    r.add_argument("--worst", type=positive_int, default=5, help="rows per worst-case table")
+    r.add_argument("--json", action="store_true", help="print the headline as JSON")
+    r.set_defaults(func=cmd_report)

@@ -1,0 +1,99 @@
+"""`System` (the `args` pytree of diffrax) and the stages every longitudinal model's vector
+field is built from.
+
+Pipeline per call (each a small pure stage):
+    orbit -> groups -> eta' (schedule) -> thrusts (control, saturation) -> S (Eq. 8)
+    -> P (aerodynamics) -> mass matrix & bias of A1-A8 (with eta'' from the schedule
+    by jvp) -> q''.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from ._control import Control, nondimensional_thrusts
+from ._equations import kelvin_voigt_forces, residual
+from ._options import ModelOptions
+from ._params import NDGroups, Orbit, Params, force_scale, nd_groups, orbit_at
+from ._state import length
+from .measurements import measured_state
+from .schedules import AbstractSchedule
+
+
+class System(eqx.Module):
+    """Everything the vector field needs: the `args` pytree of diffrax."""
+
+    params: Params
+    control: Control
+    schedule: AbstractSchedule
+    options: ModelOptions = ModelOptions()
+
+
+class Context(eqx.Module):
+    """Per-evaluation quantities shared by the stages of the vector field."""
+
+    orbit: Orbit
+    L: jax.Array
+    nd: NDGroups
+    eta_p: jax.Array
+    scale: jax.Array  # m_s L thetadot^2 [N], the unit of the nondimensional forces (Eq. 9)
+
+
+def context(sys: System, theta, q, qd, eta) -> Context:
+    p = sys.params
+    orbit = orbit_at(p, theta)
+    L = length(p, eta)
+    nd = nd_groups(p, L, orbit.thetadot, orbit.F, orbit.G)
+    eta_p = sys.schedule.eta_prime(p, theta, q, qd, eta)
+    return Context(orbit, L, nd, eta_p, force_scale(p, L, orbit.thetadot))
+
+
+def raw_thrusts(sys: System, theta, q, qd, ctx: Context):
+    """Thrusts [N] of Eqs. 13, 15, 16 before saturation and gating."""
+    ctl = sys.control
+    if ctl.measured:  # Eqs. 19-20: the laws see the sensors' reconstruction
+        q, qd = measured_state(q, qd, ctx.L, ctx.eta_p, theta, ctl.noise)
+    omega_c = jnp.sqrt(ctx.nd.omega_c2)
+    T_nd = nondimensional_thrusts(ctl.gains, q, qd, ctx.eta_p, ctx.nd.nu, omega_c, ctx.L)
+    return T_nd * ctx.scale
+
+
+def apply_limit(sys: System, ctx: Context, T):
+    """Saturation at +-T_max and the switch-on at L_on (hard, or logistic of width
+    `gate_width`)."""
+    ctl = sys.control
+    T = ctl.limit(T, sys.params.thrust_limit)
+    if ctl.gate_width is None:
+        return jnp.where(ctx.L <= ctl.L_on, T, 0.0)
+    return T * jax.nn.sigmoid((ctl.L_on - ctx.L) / ctl.gate_width)
+
+
+def tau_theta(sys: System, ctx: Context):
+    """Kelvin-Voigt retardation time in true anomaly [rad] (0 with damping off)."""
+    if not sys.options.kelvin_voigt:
+        return 0.0
+    return sys.params.kv_retardation_time * ctx.orbit.thetadot  # d/dt = thetadot d/dtheta
+
+
+def kelvin_voigt(sys: System, ctx: Context, q, qd):
+    """Material-damping generalized forces (0 unless `ModelOptions.kelvin_voigt`)."""
+    if not sys.options.kelvin_voigt:
+        return 0.0
+    return kelvin_voigt_forces(q, qd, ctx.nd, tau_theta(sys, ctx))
+
+
+def acceleration_residual(sys: System, theta, q, qd, eta, ctx: Context, forces):
+    """q'' -> residual of A1-A8 at this state, eta'' taken exactly along the trajectory."""
+    p = sys.params
+
+    def eta_pp(qdd):
+        # eta'' = d/dtheta eta'(theta, q, q', eta), exact (affine in q'')
+        f = lambda th, a, b, e: sys.schedule.eta_prime(p, th, a, b, e)  # noqa: E731
+        return jax.jvp(f, (theta, q, qd, eta), (jnp.ones_like(theta), qd, qdd, ctx.eta_p))[1]
+
+    def r(qdd):
+        return residual(qdd, eta_pp(qdd), q, qd, ctx.eta_p, ctx.nd, forces, sys.options)
+
+    return r

@@ -1,0 +1,59 @@
+"""Integrating the model with diffrax: `simulate` (one retrieval, with progress),
+`simulate_batch` (vmapped), the pure `solve`, and what they report: `Result`, `Status`,
+the summary and history schemas (docs/architecture.md)."""
+
+from ._diffrax_compat import resolve_root_finder_tols
+from ._events import make_event, retrieval_events, root_tol_for
+from ._monitor import (
+    FLOOR_REGION_M,
+    MONITOR_NAMES,
+    N_MONITOR,
+    MonitoredSolver,
+    RecordingController,
+    monitor_values,
+    state_norm,
+)
+from ._schema import HISTORY_NAMES, STEP_COLUMNS, SUMMARY_UNITS, summary_to_json
+from ._simulate import (
+    Carry,
+    Result,
+    Segment,
+    SolverConfig,
+    inputs_valid,
+    simulate,
+    simulate_batch,
+    solve,
+    stack,
+)
+from ._solvers import SOLVERS, as_solver
+from ._status import Status
+
+__all__ = [
+    "Carry",
+    "FLOOR_REGION_M",
+    "HISTORY_NAMES",
+    "MONITOR_NAMES",
+    "MonitoredSolver",
+    "N_MONITOR",
+    "RecordingController",
+    "Result",
+    "SOLVERS",
+    "STEP_COLUMNS",
+    "SUMMARY_UNITS",
+    "Segment",
+    "SolverConfig",
+    "Status",
+    "as_solver",
+    "inputs_valid",
+    "make_event",
+    "monitor_values",
+    "resolve_root_finder_tols",
+    "retrieval_events",
+    "root_tol_for",
+    "simulate",
+    "simulate_batch",
+    "solve",
+    "stack",
+    "state_norm",
+    "summary_to_json",
+]

@@ -1,0 +1,281 @@
+"""The sweep spec: scenario, sample count, seed, fixed changes (`set`), options, solver and
+dispersions; validated at construction, serialized to and from TOML/JSON tables."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..model import SCENARIOS, ModelOptions, Params, Scenario, get_scenario
+from ..solve import SOLVERS, SolverConfig
+from ._batches import _broadcast, _invalid_rows, _to_numpy, validate_inputs
+from ._checks import SweepSpecError, _integer, _number
+from ._distributions import Distribution, _Dist, _probe_values, distribution_from_dict
+from .fields import Target, resolve_field
+
+
+@dataclass(frozen=True, kw_only=True)
+class SolverSpec:
+    """Integrator settings for every sample (see `tether_jax.SolverConfig`).  n_save only
+    sets the grid used for the mean tension below 3 km (histories are not stored)."""
+
+    name: str = "dopri8"
+    rtol: float = 1e-6
+    atol: float = 1e-8
+    max_steps: int = 400_000
+    n_save: int = 401
+    t1_factor: float = 1.3
+
+    def check(self, where="solver"):
+        if self.name not in SOLVERS:
+            raise SweepSpecError(
+                f"{where}: name must be one of {', '.join(SOLVERS)}, got {self.name!r}"
+            )
+        for k in ("rtol", "atol", "t1_factor"):
+            v = _number(where, k, getattr(self, k))
+            if not v > 0:
+                raise SweepSpecError(f"{where}: {k} must be > 0, got {v!r}")
+            object.__setattr__(self, k, v)
+        object.__setattr__(
+            self, "max_steps", _integer(where, "max_steps", self.max_steps, minimum=1)
+        )
+        object.__setattr__(self, "n_save", _integer(where, "n_save", self.n_save, minimum=2))
+
+    def config(self) -> SolverConfig:
+        """The `SolverConfig` of these settings (the solver by its name in `SOLVERS`)."""
+        return SolverConfig(
+            solver=self.name,
+            rtol=self.rtol,
+            atol=self.atol,
+            max_steps=self.max_steps,
+            n_save=self.n_save,
+            t1_factor=self.t1_factor,
+        )
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+_SPEC_KEYS = ("scenario", "samples", "seed", "chunk", "set", "options", "solver", "dispersions")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SweepSpec:
+    """A Monte Carlo sweep.  Construction validates everything (field names against the
+    scenario, distribution parameters, counts, and that each dispersion can draw a valid
+    value: its `PROBE_QUANTILES`, or grid points, set on the preset alone must not all
+    fail validation) and raises `SweepSpecError`.
+
+    `samples` and `chunk` are how much and how to run, not what: a store written with one
+    can be resumed or extended with another (see `identity`)."""
+
+    scenario: str
+    samples: int
+    seed: int
+    dispersions: Mapping[str, Distribution] = field(default_factory=dict)
+    set: Mapping[str, float] = field(default_factory=dict)
+    options: Mapping[str, Any] = field(default_factory=dict)
+    solver: SolverSpec = field(default_factory=SolverSpec)
+    chunk: int = 64
+
+    def __post_init__(self):
+        if self.scenario not in SCENARIOS:
+            raise SweepSpecError(
+                f"unknown scenario {self.scenario!r}; known scenarios: "
+                f"{', '.join(sorted(SCENARIOS))}"
+            )
+        object.__setattr__(self, "samples", _integer("spec", "samples", self.samples, minimum=1))
+        object.__setattr__(self, "seed", _integer("spec", "seed", self.seed, minimum=0))
+        object.__setattr__(self, "chunk", _integer("spec", "chunk", self.chunk, minimum=1))
+        if not isinstance(self.solver, SolverSpec):
+            raise SweepSpecError("spec: solver must be a SolverSpec")
+        self.solver.check()
+        for name in ("dispersions", "set", "options"):
+            if not isinstance(getattr(self, name), Mapping):
+                raise SweepSpecError(f"spec: '{name}' must be a table (mapping)")
+        for k, v in self.options.items():
+            if not isinstance(v, bool | int | float | str):
+                raise SweepSpecError(f"options.{k}: must be a boolean, number or string, got {v!r}")
+        object.__setattr__(self, "options", dict(self.options))
+        preset = _preset(self.scenario, self.options)
+        fixed = {}
+        for path, v in self.set.items():
+            t = resolve_field(path, preset)
+            fixed[path] = _number(f"set.{path!r}", "value", v)
+            preset = t.set(preset, fixed[path])
+        object.__setattr__(self, "set", fixed)
+        try:
+            validate_inputs(preset)
+        except ValueError as e:
+            raise SweepSpecError(f"set: the preset after 'set' is invalid: {e}") from None
+        disp = {}
+        for path, d in self.dispersions.items():
+            if isinstance(d, Mapping):
+                d = distribution_from_dict(d, f"dispersions.{path!r}")
+            if not isinstance(d, _Dist):
+                raise SweepSpecError(f"dispersions.{path!r}: expected a distribution, got {d!r}")
+            d.check(f"dispersions.{path!r}")
+            _check_reachable(path, d, resolve_field(path, preset), preset)
+            disp[path] = d
+        object.__setattr__(self, "dispersions", disp)
+
+    # ---- serialization ---------------------------------------------------------------
+    def to_dict(self) -> dict:
+        return {
+            "scenario": self.scenario,
+            "samples": self.samples,
+            "seed": self.seed,
+            "chunk": self.chunk,
+            "set": dict(self.set),
+            "options": dict(self.options),
+            "solver": self.solver.to_dict(),
+            "dispersions": {k: d.to_dict() for k, d in self.dispersions.items()},
+        }
+
+    def identity(self) -> dict:
+        """What defines the samples and their results: everything but samples and chunk."""
+        d = self.to_dict()
+        del d["samples"], d["chunk"]
+        return d
+
+    @property
+    def spec_hash(self) -> str:
+        blob = json.dumps(self.identity(), separators=(",", ":"), allow_nan=False)
+        return hashlib.sha256(blob.encode()).hexdigest()
+
+    @classmethod
+    def from_dict(cls, d: Mapping, source: str = "spec") -> SweepSpec:
+        """From a TOML/JSON table.  Errors are prefixed by `source` (e.g. the file name)."""
+        try:
+            return cls._from_dict(d)
+        except SweepSpecError as e:
+            raise SweepSpecError(f"{source}: {e}") from None
+
+    @classmethod
+    def _from_dict(cls, d: Mapping) -> SweepSpec:
+        if not isinstance(d, Mapping):
+            raise SweepSpecError("a sweep spec must be a table")
+        unknown = [k for k in d if k not in _SPEC_KEYS]
+        if unknown:
+            raise SweepSpecError(
+                f"unknown key(s) {', '.join(map(repr, unknown))}; expected: {', '.join(_SPEC_KEYS)}"
+            )
+        for k in ("scenario", "samples", "seed"):
+            if k not in d:
+                raise SweepSpecError(f"missing required key '{k}'")
+        solver = d.get("solver", {})
+        if not isinstance(solver, Mapping):
+            raise SweepSpecError("'solver' must be a table")
+        bad = [k for k in solver if k not in SolverSpec.__dataclass_fields__]
+        if bad:
+            raise SweepSpecError(
+                f"solver: unknown key(s) {', '.join(map(repr, bad))}; "
+                f"expected: {', '.join(SolverSpec.__dataclass_fields__)}"
+            )
+        options = d.get("options", {})
+        if not isinstance(options, Mapping):
+            raise SweepSpecError("'options' must be a table")
+        return cls(
+            scenario=d["scenario"],
+            samples=d["samples"],
+            seed=d["seed"],
+            chunk=d.get("chunk", 64),
+            set=_flatten(d.get("set", {}), "set", leaf=lambda v: not isinstance(v, Mapping)),
+            options=options,
+            solver=SolverSpec(**solver),
+            dispersions=_flatten(
+                d.get("dispersions", {}),
+                "dispersions",
+                leaf=lambda v: isinstance(v, Mapping) and "dist" in v,
+            ),
+        )
+
+
+def _flatten(table, where, leaf, prefix="") -> dict:
+    """{"params": {"m_s": x}} and {"params.m_s": x} both -> {"params.m_s": x} (TOML dotted
+    and quoted keys are the same field)."""
+    if not isinstance(table, Mapping):
+        raise SweepSpecError(f"'{where}' must be a table")
+    out = {}
+    for k, v in table.items():
+        path = f"{prefix}{k}"
+        if leaf(v):
+            if path in out:
+                raise SweepSpecError(f"{where}: field {path!r} given twice")
+            out[path] = v
+        elif isinstance(v, Mapping):
+            for p, x in _flatten(v, where, leaf, prefix=f"{path}.").items():
+                if p in out:
+                    raise SweepSpecError(f"{where}: field {p!r} given twice")
+                out[p] = x
+        else:
+            raise SweepSpecError(f"{where}.{path!r}: must be a table with a 'dist' key, got {v!r}")
+    return out
+
+
+def load_spec(path) -> SweepSpec:
+    """Read and validate a TOML sweep spec; `SweepSpecError` names the file and problem."""
+    path = Path(path)
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except FileNotFoundError:
+        raise SweepSpecError(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise SweepSpecError(f"{path}: cannot read: {e}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise SweepSpecError(f"{path}: malformed TOML: {e}") from None
+    return SweepSpec.from_dict(data, source=str(path))
+
+
+def _preset(scenario: str, options: Mapping) -> tuple[Params, Scenario]:
+    kw = {}
+    if options:
+        try:
+            kw["options"] = ModelOptions(**options)
+        except (TypeError, ValueError) as e:
+            raise SweepSpecError(f"options: {e}") from None
+    return _to_numpy((Params(), get_scenario(scenario, **kw)))
+
+
+def base_inputs(spec: SweepSpec) -> tuple[Params, Scenario]:
+    """(params, scenario) of the preset after `set`, with numpy float64 leaves."""
+    inputs = _preset(spec.scenario, spec.options)
+    for path, v in spec.set.items():
+        inputs = resolve_field(path, inputs).set(inputs, v)
+    return inputs
+
+
+def _check_reachable(path: str, d: Distribution, target: Target, preset) -> None:
+    """Refuse a dispersion whose whole range is invalid: its `_probe_values`, each set on
+    the preset alone, all fail `validate_inputs` (every sample would be INVALID_INPUT)."""
+    values = _probe_values(d, float(target.get(preset)))
+    invalid = _invalid_rows(target.set(_broadcast(preset, len(values)), values), len(values))
+    if len(invalid) == len(values):
+        raise SweepSpecError(
+            f"dispersions.{path!r}: every value of its range is invalid (probed "
+            f"{len(values)} points of the {d.kind} law, from {np.min(values):.6g} to "
+            f"{np.max(values):.6g}): {invalid[0]}"
+        )
+
+
+def with_overrides(
+    spec: SweepSpec, *, samples: int | None = None, chunk: int | None = None
+) -> SweepSpec:
+    """`spec` with `samples`/`chunk` replaced where given (validated)."""
+    changes = {k: v for k, v in (("samples", samples), ("chunk", chunk)) if v is not None}
+    if not changes:
+        return spec
+    try:
+        return dataclasses.replace(spec, **changes)
+    except SweepSpecError as e:
+        raise SweepSpecError(f"{e} (command-line override)") from None

@@ -1,0 +1,251 @@
+"""The differentiable solve of one retrieval (module docstring of `tether_jax.tuning`):
+integrated in s = ln(L_i / L), with the smooth impulse and the tension integral as extra
+states; the slack event's time is differentiated by the implicit function theorem."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..model import (
+    ETA,
+    N_STATE,
+    TIME,
+    Params,
+    Scenario,
+    System,
+    ThrustLimit,
+    end_strain_envelope,
+    initial_state,
+    is_concrete,
+    model_for,
+    physical_state,
+    slack_measure,
+)
+from ..solve import as_solver, make_event, resolve_root_finder_tols, state_norm
+from ._objective import _Z_MAX, Objective, loss_terms
+
+ADJOINTS = ("checkpoint", "direct", "backsolve", "forward")
+
+
+N_EXTRA = 5  # theta, smooth impulse (3), tension integral
+
+
+THETA = N_STATE
+
+
+IMP_SMOOTH = slice(N_STATE + 1, N_STATE + 4)
+
+
+TENSION_INT = N_STATE + 4
+
+
+_MIN_RATE = 1e-6  # |eta'| guard [1/rad]: a schedule that stalls would divide by zero
+
+
+class GradConfig(eqx.Module):
+    """Integrator and adjoint of the differentiable solve.
+
+    adjoint:
+        "checkpoint"  diffrax.RecursiveCheckpointAdjoint(checkpoints): backpropagation
+                      through the solver with online binomial checkpointing.  Exact
+                      gradient of the discrete solution; memory O(checkpoints),
+                      recomputation grows as the number of steps outgrows the
+                      checkpoints (None: diffrax's default ~sqrt(2 max_steps)).
+        "direct"      diffrax.DirectAdjoint: backpropagation that stores every step of a
+                      bounded loop (memory O(max_steps); also forward-differentiable).
+        "backsolve"   diffrax.BacksolveAdjoint: continuous adjoint ODE solved backwards;
+                      memory O(1) in the number of steps, gradient accurate only to the
+                      tolerance; incompatible with events (slack_event must be False).
+        "forward"     diffrax.ForwardMode + jax.jacfwd: one tangent per tuned parameter;
+                      memory O(1) in the steps, cost grows with the number of parameters.
+    clip_sharpness, gate_width: the smooth saturation (`ThrustLimit(sharpness)`, default
+        20) and the smooth switch-on at L_on [m] (`Control(gate_width)`, default None)
+        used while differentiating; None keeps the scenario's own (the paper's hard clip
+        and step).  The switch-on needs a width only when L_on itself is tuned (directly
+        or through schedule.L1): the gains do not move the time at which L crosses L_on,
+        and a smoothed switch-on excites the tether less than the paper's hard one (a
+        gain set tuned with a 100 m ramp went slack in held-out runs with the step).
+    implicit_solve: differentiate the acceleration solve of A1-A8 by the implicit
+        function theorem (`model.vector_field_and_thrusts(..., implicit=True)`, what
+        `vector_field` does; full model only) instead of through the forward-mode
+        assembly of the mass matrix and the elimination: same numbers, a VJP ~10x
+        cheaper.  The quasi-static model always uses the implicit derivative.
+    """
+
+    solver: Any = eqx.field(default_factory=diffrax.Dopri8, converter=lambda s: as_solver(s))
+    rtol: float = 1e-6
+    atol: float = 1e-8
+    max_steps: int = eqx.field(static=True, default=100_000)
+    adjoint: str = eqx.field(static=True, default="checkpoint")
+    checkpoints: int | None = eqx.field(static=True, default=None)
+    slack_event: bool = eqx.field(static=True, default=True)
+    clip_sharpness: float | None = eqx.field(static=True, default=20.0)
+    gate_width: float | None = eqx.field(static=True, default=None)
+    implicit_solve: bool = eqx.field(static=True, default=True)
+
+    def __check_init__(self):
+        for name in ("rtol", "atol"):
+            v = getattr(self, name)
+            if is_concrete(v) and not float(np.asarray(v)) > 0:
+                raise ValueError(f"GradConfig.{name} must be > 0, got {v!r}")
+        if self.max_steps < 1:
+            raise ValueError(f"GradConfig.max_steps must be >= 1, got {self.max_steps!r}")
+        if self.adjoint not in ADJOINTS:
+            raise ValueError(
+                f"GradConfig.adjoint must be one of {', '.join(ADJOINTS)}, got {self.adjoint!r}"
+            )
+        if self.adjoint == "backsolve" and self.slack_event:
+            raise ValueError(
+                "GradConfig: adjoint 'backsolve' does not support events; "
+                "set slack_event=False (slack is then penalized, not stopped)"
+            )
+        if self.checkpoints is not None and self.checkpoints < 1:
+            raise ValueError(
+                f"GradConfig.checkpoints must be None or >= 1, got {self.checkpoints!r}"
+            )
+        if self.clip_sharpness is not None and not self.clip_sharpness > 0:
+            raise ValueError(
+                f"GradConfig.clip_sharpness must be None or > 0, got {self.clip_sharpness!r}"
+            )
+        if self.gate_width is not None and not self.gate_width > 0:
+            raise ValueError(
+                f"GradConfig.gate_width must be None or > 0 m, got {self.gate_width!r}"
+            )
+
+    def diffrax_adjoint(self):
+        if self.adjoint == "checkpoint":
+            return diffrax.RecursiveCheckpointAdjoint(checkpoints=self.checkpoints)
+        if self.adjoint == "direct":
+            return diffrax.DirectAdjoint()
+        if self.adjoint == "backsolve":
+            controller = diffrax.PIDController(rtol=self.rtol, atol=self.atol)
+            return diffrax.BacksolveAdjoint(stepsize_controller=controller)
+        return diffrax.ForwardMode()
+
+
+def smooth_scenario(
+    scenario: Scenario, clip_sharpness: float | None, gate_width: float | None
+) -> Scenario:
+    """The scenario with a smooth saturation and L_on switch (None: keep its own)."""
+    ctl = scenario.control
+    limit = ctl.limit if clip_sharpness is None else ThrustLimit(sharpness=clip_sharpness)
+    width = ctl.gate_width if gate_width is None else gate_width
+    control = dataclasses.replace(ctl, limit=limit, gate_width=width)
+    return eqx.tree_at(lambda s: s.control, scenario, control)
+
+
+def _tensions(sys: System, theta, y):
+    """(2,) end tensions [N] at the shuttle and subsatellite ends (the lower envelope of
+    the fast-mode swing in the quasi-static model: `end_strain_envelope`)."""
+    return sys.params.EA * end_strain_envelope(sys, theta, y)[0]
+
+
+def _tension_rate(sys: System, theta, y, obj: Objective):
+    """(e^{z0} + e^{z1}): the integrand of the tension soft minimum, per rad."""
+    z = (obj.tension_floor - _tensions(sys, theta, y)) / obj.tension_temperature
+    z = _Z_MAX - jax.nn.softplus(_Z_MAX - z)  # smooth min(z, 30): finite, never flat
+    return jnp.sum(jnp.exp(z))
+
+
+def _rates(sys: System, theta, y, obj: Objective, implicit: bool):
+    """(dy/dtheta, d(smooth impulse)/dtheta (3,) [N s/rad]).  Full model: the smooth
+    |T| ~ sqrt(T^2 + delta^2) - delta per thruster (`implicit`: the implicit-function
+    derivative of the acceleration solve); quasi-static model: its own vector field and
+    phase average of |T|."""
+    model = model_for(sys.options)
+    return model.smooth_impulse_rates(theta, y, sys, obj.impulse_smoothing, implicit)
+
+
+def _field(s, Y, args):
+    """dY/ds with s = -eta: the physical field over -eta', plus the integrands."""
+    sys, obj, implicit = args
+    y, theta = Y[:N_STATE], Y[THETA]
+    f, impulse_rate = _rates(sys, theta, y, obj, implicit)
+    dtheta_ds = -1.0 / jnp.minimum(f[ETA], -_MIN_RATE)
+    extra = jnp.concatenate(
+        [
+            jnp.ones((1,), f.dtype),
+            impulse_rate,
+            jnp.reshape(_tension_rate(sys, theta, y, obj), (1,)),
+        ]
+    )
+    return jnp.concatenate([f, extra]) * dtheta_ds
+
+
+def _slack_event():
+    def slack(t, y, args, **kw):
+        return slack_measure(args[0], y[THETA], y[:N_STATE])
+
+    return make_event(slack, (1e-10, 1e-12))
+
+
+def solve_case(
+    params: Params, scenario: Scenario, objective: Objective, config: GradConfig
+) -> dict:
+    """One differentiable retrieval.  Pure and jit/vmap/grad-safe.
+
+    Returns a dict of scalars (SI): impulse_{alpha,gamma,c}_Ns (smooth), impulse_Ns (sum),
+    tension_integral_rad (int (e^{z0} + e^{z1}) dtheta), s_end, s_final (ln(L_i/L) reached
+    and targeted), theta_end [rad], time_s, final_q, final_qd (8,) (the physical
+    coordinates), slack (bool: the slack event fired), ok (the solve succeeded),
+    num_steps."""
+    scenario = smooth_scenario(scenario, config.clip_sharpness, config.gate_width)
+    sys = System(params, scenario.control, scenario.schedule, scenario.options)
+    y0 = initial_state(scenario.q0, scenario.qd0)
+    y0 = model_for(scenario.options).initial_state(sys, y0)
+    Y0 = jnp.concatenate([y0, jnp.zeros((N_EXTRA,), y0.dtype)])
+    s_final = -params.eta_final
+    solver = resolve_root_finder_tols(config.solver, config.rtol, config.atol, state_norm)
+    adjoint = config.diffrax_adjoint()
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(_field),
+        solver,
+        t0=0.0,
+        t1=s_final,
+        dt0=None,
+        y0=Y0,
+        args=(sys, objective, config.implicit_solve),
+        saveat=diffrax.SaveAt(t1=True),
+        # error control over every state, the integrands included: the tension integrand
+        # grows like e^{(floor - tension)/tau} where the tension dips, and an
+        # uncontrolled step across such a rise can return a wrong (even negative) integral
+        stepsize_controller=diffrax.PIDController(rtol=config.rtol, atol=config.atol),
+        event=_slack_event() if config.slack_event else None,
+        max_steps=config.max_steps,
+        throw=False,
+        adjoint=adjoint,
+    )
+    Y, s_end = sol.ys[-1], sol.ts[-1]
+    slack = jnp.asarray(False) if sol.event_mask is None else jnp.asarray(sol.event_mask)
+    imp = Y[IMP_SMOOTH]
+    q_end, qd_end, _, _ = physical_state(sys, Y[THETA], Y[:N_STATE])
+    return {
+        "impulse_alpha_Ns": imp[0],
+        "impulse_gamma_Ns": imp[1],
+        "impulse_c_Ns": imp[2],
+        "impulse_Ns": jnp.sum(imp),
+        "tension_integral_rad": Y[TENSION_INT],
+        "s_end": s_end,
+        "s_final": s_final,
+        "theta_end": Y[THETA],
+        "time_s": Y[TIME],
+        "final_q": q_end,
+        "final_qd": qd_end,
+        "slack": slack,
+        "ok": diffrax.is_okay(sol.result) & jnp.all(jnp.isfinite(Y)),
+        "num_steps": sol.stats["num_steps"],
+    }
+
+
+def case_loss(params: Params, scenario: Scenario, objective: Objective, config: GradConfig):
+    """(J, (terms, metrics)) of one retrieval."""
+    m = solve_case(params, scenario, objective, config)
+    terms = loss_terms(m, objective)
+    return terms["total"], (terms, m)
