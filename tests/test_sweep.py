@@ -825,8 +825,14 @@ def test_store_is_a_standard_parquet_dataset(spec, reference):
     out, ref = reference
     t = pq.read_table(out)  # skips _manifest.json, _lock and _report/
     assert sorted(t.column("sample").to_pylist()) == list(range(7))
-    meta = sweep_store.table_metadata(pq.read_table(out / "part-000000.parquet"))
+    part = pq.read_table(out / "part-000000.parquet")
+    meta = sweep_store.table_metadata(part)
     assert meta["spec"] == spec.to_dict() and meta["spec_hash"] == spec.spec_hash
+    # every outcome column has its unit (the summary's keys, the step counters)
+    outcomes = set(part.column_names) - {"sample", "status", "status_name", "slack", "error"}
+    outcomes -= set(spec.dispersions)
+    assert outcomes == set(meta["units"]), outcomes ^ set(meta["units"])
+    assert meta["units"]["max_tension_below_3km_N"] == "N"
     assert meta["versions"]["tether_jax"] == tj.__version__
     manifest = json.loads((out / "_manifest.json").read_text())
     assert manifest["spec_hash"] == spec.spec_hash and manifest["samples"] == 7

@@ -30,6 +30,8 @@ SUMMARY_UNITS = {
     "final_abs_alpha_minus_pi_rad": "rad",
     "final_abs_gamma_rad": "rad",
     "final_rate_norm": "1/rad",
+    "max_tension_below_3km_N": "N",
+    "handover_length_m": "m",  # the quasi-static model's two-phase solve only
 }
 
 

@@ -36,7 +36,9 @@ def _columns(batch: Batch, status, summary, stats) -> dict:
     cols["status_name"] = np.array([Status(s).key for s in status], dtype=object)
     cols["slack"] = status == Status.SLACK
     cols["error"] = np.array([batch.invalid.get(r) for r in range(n)], dtype=object)
-    keys = list(SUMMARY_UNITS) + [k for k in summary if k not in SUMMARY_UNITS]
+    keys = [k for k in SUMMARY_UNITS if k in summary] + [
+        k for k in summary if k not in SUMMARY_UNITS
+    ]
     for k in keys:
         v = np.asarray(summary[k], dtype=np.float64)[:n].copy()
         v[bad] = np.nan

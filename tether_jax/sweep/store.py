@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from ..io import TMP_PREFIX, fsync_dir, write_bytes_atomic
-from ..solve import SUMMARY_UNITS, Status
+from ..solve import STEP_COLUMNS, SUMMARY_UNITS, Status
 from ..version import __version__
 from ._spec import SweepSpec
 
@@ -193,6 +193,13 @@ def _schema(columns: dict):
     return pa.schema(fields)
 
 
+def _units(columns: dict) -> dict[str, str]:
+    """The unit of every summary and step-count column present (`SUMMARY_UNITS`)."""
+    units = {k: u for k, u in SUMMARY_UNITS.items() if k in columns}
+    units.update({k: "-" for k in STEP_COLUMNS if k in columns})
+    return units
+
+
 def to_table(columns: dict, spec=None):
     """Columns (as returned by `sweep.run_chunk`) as a `pyarrow.Table`, with the spec, its
     hash, the units and the versions in the schema metadata."""
@@ -206,7 +213,7 @@ def to_table(columns: dict, spec=None):
     meta = {
         f"{META_PREFIX}format": FORMAT,
         f"{META_PREFIX}versions": json.dumps(_versions()),
-        f"{META_PREFIX}units": json.dumps(SUMMARY_UNITS),
+        f"{META_PREFIX}units": json.dumps(_units(columns)),
     }
     if spec is not None:
         meta[f"{META_PREFIX}spec"] = json.dumps(spec.to_dict())
