@@ -62,6 +62,9 @@ def test_simulate_json_keys(tmp_path, capsys):
     from tether_jax.io import read_history_csv
 
     hist = read_history_csv(tmp_path / "fig2" / "history.csv")
+    from tether_jax.solve import HISTORY_NAMES
+
+    assert list(hist) == list(HISTORY_NAMES)  # every row, the swing envelope included
     assert hist["L"][0] == pytest.approx(100e3) and hist["t"][0] == 0.0
     assert np.all(np.diff(hist["t"]) > 0) and np.all(np.diff(hist["L"]) < 0)
     assert hist["alpha_minus_pi"][0] == pytest.approx(np.radians(15.0))

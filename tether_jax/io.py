@@ -10,26 +10,6 @@ from pathlib import Path
 
 import numpy as np
 
-HISTORY_UNITS = {
-    "theta": "rad",
-    "t": "s",
-    "L": "m",
-    "alpha_minus_pi": "rad",
-    "gamma": "rad",
-    "A1": "-",
-    "A2": "-",
-    "B1": "-",
-    "B2": "-",
-    "C1": "-",
-    "C2": "-",
-    "T_alpha": "N",
-    "T_gamma": "N",
-    "T_c": "N",
-    "tension_shuttle": "N",
-    "tension_subsatellite": "N",
-}
-
-
 TMP_PREFIX = ".tmp-"  # temporary files of `write_bytes_atomic` (and of the sweep store)
 
 
@@ -69,15 +49,22 @@ def write_json(obj, path) -> Path:
     return write_bytes_atomic(path, (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode())
 
 
-def write_history_csv(history: dict, path) -> Path:
-    """Rows of the saved grid that the retrieval reached; header `name [unit]`."""
+def write_history_csv(history: dict, path, units: dict[str, str]) -> Path:
+    """The rows of the saved grid that the retrieval reached, one column per entry of
+    `units` (name -> unit, e.g. `tether_jax.solve.HISTORY_UNITS`), header `name [unit]`.
+
+    Raises:
+        KeyError: a column of `units` that the history lacks (nothing is dropped silently).
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     h = {k: np.asarray(v) for k, v in history.items()}
     keep = np.isfinite(h["t"])
-    names = [n for n in HISTORY_UNITS if n in h]
-    data = np.column_stack([h[n][keep] for n in names])
-    header = ",".join(f"{n} [{HISTORY_UNITS[n]}]" for n in names)
+    missing = [n for n in units if n not in h]
+    if missing:
+        raise KeyError(f"history has no column(s) {', '.join(missing)}")
+    data = np.column_stack([h[n][keep] for n in units])
+    header = ",".join(f"{n} [{u}]" for n, u in units.items())
     np.savetxt(path, data, delimiter=",", header=header, comments="", fmt="%.10g")
     return path
 

@@ -15,7 +15,7 @@ from pathlib import Path
 from .. import plots
 from ..io import write_bytes_atomic, write_history_csv, write_json
 from ..model import ModelOptions, get_scenario, paper_params
-from ..solve import SolverConfig, simulate, summary_to_json
+from ..solve import HISTORY_UNITS, SolverConfig, simulate, summary_to_json
 
 # The paper's statements, per scenario: (key, label, paper value as text, numeric or None)
 PAPER = {
@@ -166,7 +166,7 @@ def run_preset(
     summary["scenario"] = name
     folder = Path(out) / name
     write_json(summary, folder / "summary.json")
-    write_history_csv(result.history, folder / "history.csv")
+    write_history_csv(result.history, folder / "history.csv", HISTORY_UNITS)
     plots.save_retrieval_figure(result.history, folder / f"{name}.png", title=name, summary=summary)
     return summary, folder
 

@@ -13,7 +13,7 @@ from ._monitor import (
     monitor_values,
     state_norm,
 )
-from ._schema import HISTORY_NAMES, STEP_COLUMNS, SUMMARY_UNITS, summary_to_json
+from ._schema import HISTORY_NAMES, HISTORY_UNITS, STEP_COLUMNS, SUMMARY_UNITS, summary_to_json
 from ._simulate import (
     Carry,
     Result,
@@ -32,6 +32,7 @@ __all__ = [
     "Carry",
     "FLOOR_REGION_M",
     "HISTORY_NAMES",
+    "HISTORY_UNITS",
     "MONITOR_NAMES",
     "MonitoredSolver",
     "N_MONITOR",

@@ -55,6 +55,17 @@ _OUTPUT_ROWS = (
 
 # the rows of Result.history, in order (also sizes the sweep's memory estimate)
 HISTORY_NAMES = ("theta", "t", "L", "alpha_minus_pi", "gamma", *_MODES, *_OUTPUT_ROWS[1:])
+# their units (history.csv's header)
+HISTORY_UNITS = {
+    "theta": "rad",
+    "t": "s",
+    "L": "m",
+    "alpha_minus_pi": "rad",
+    "gamma": "rad",
+    **{n: "-" for n in _MODES},
+    **{n: "N" for n in _OUTPUT_ROWS[1:]},
+}
+assert tuple(HISTORY_UNITS) == HISTORY_NAMES
 
 
 def summary_to_json(result) -> dict:
