@@ -503,3 +503,17 @@ def test_gradient_through_the_quasi_static_model_matches_finite_differences():
         e = jnp.zeros(2).at[i].set(h)
         fd = (float(f(e)[0]) - float(f(-e)[0])) / (2 * h)
         assert float(g[i]) == pytest.approx(fd, rel=1e-3)
+
+
+def test_the_differentiable_solve_locates_slack_with_the_models_tolerance():
+    """The tuning's slack event uses the event-time tolerance of the scenario's
+    longitudinal model, as `simulate` does (the quasi-static model's looser one: its
+    slack measure is noisy at 1e-12, where Newton on the event time can stall)."""
+    from tether_jax.solve import retrieval_events
+
+    for longitudinal, tol in (("full", (1e-10, 1e-12)), ("quasi_static", (1e-8, 1e-8))):
+        options = tj.ModelOptions(longitudinal=longitudinal)
+        ev = tu.slack_event(options)
+        assert (ev.root_finder.rtol, ev.root_finder.atol) == tol
+        ref = retrieval_events(-1.0, tj.model_for(options).event_root_tol)
+        assert (ref.root_finder.rtol, ref.root_finder.atol) == tol

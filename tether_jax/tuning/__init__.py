@@ -74,6 +74,7 @@ from ._solve import (
     THETA,
     GradConfig,
     case_loss,
+    slack_event,
     smooth_scenario,
     solve_case,
 )
@@ -116,6 +117,7 @@ __all__ = [
     "project",
     "read_checkpoint",
     "schedule_fields",
+    "slack_event",
     "smooth_scenario",
     "soft_min_tension",
     "solve_case",

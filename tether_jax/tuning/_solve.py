@@ -28,7 +28,7 @@ from ..model import (
     physical_state,
     slack_measure,
 )
-from ..solve import as_solver, make_event, resolve_root_finder_tols, state_norm
+from ..solve import as_solver, make_event, resolve_root_finder_tols, root_tol_for, state_norm
 from ._objective import _Z_MAX, Objective, loss_terms
 
 ADJOINTS = ("checkpoint", "direct", "backsolve", "forward")
@@ -179,11 +179,15 @@ def _field(s, Y, args):
     return jnp.concatenate([f, extra]) * dtheta_ds
 
 
-def _slack_event():
+def slack_event(options) -> diffrax.Event:
+    """The slack event of the differentiable solve (its state: `THETA` appended), with the
+    event-time tolerance of the scenario's longitudinal model (`root_tol_for`), as in
+    `simulate`."""
+
     def slack(t, y, args, **kw):
         return slack_measure(args[0], y[THETA], y[:N_STATE])
 
-    return make_event(slack, (1e-10, 1e-12))
+    return make_event(slack, root_tol_for(options))
 
 
 def solve_case(
@@ -217,7 +221,7 @@ def solve_case(
         # grows like e^{(floor - tension)/tau} where the tension dips, and an
         # uncontrolled step across such a rise can return a wrong (even negative) integral
         stepsize_controller=diffrax.PIDController(rtol=config.rtol, atol=config.atol),
-        event=_slack_event() if config.slack_event else None,
+        event=slack_event(scenario.options) if config.slack_event else None,
         max_steps=config.max_steps,
         throw=False,
         adjoint=adjoint,
