@@ -63,3 +63,27 @@ def test_committed_tuning_report_is_what_its_generator_writes(monkeypatch):
     monkeypatch.chdir(ROOT)  # the report's paths are relative to the repository
     text = render_report(Path("docs/tuning.md"), Path("docs/figures/tuning"))
     assert text == (ROOT / "docs" / "tuning.md").read_text()
+
+
+def test_plots_leave_the_backend_alone_and_save_without_pyplot(tmp_path):
+    """Importing tether_jax.plots does not choose matplotlib's backend (a notebook keeps
+    its inline one); saving a figure needs no display and changes no backend."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import matplotlib; matplotlib.use('svg'); import numpy as np\n"
+        "from tether_jax import plots\n"
+        "assert matplotlib.get_backend() == 'svg', matplotlib.get_backend()\n"
+        "h = {k: np.linspace(0, 1, 5) for k in ('t', 'L', 'alpha_minus_pi', 'gamma', 'C1',"
+        " 'C2', 'A1', 'A2', 'B1', 'B2', 'T_alpha', 'T_gamma', 'T_c', 'tension_shuttle',"
+        " 'tension_subsatellite')}\n"
+        f"plots.save_retrieval_figure(h, {str(tmp_path / 'f.png')!r}, title='x')\n"
+        "assert matplotlib.get_backend() == 'svg'\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "MPLBACKEND"}
+    env["TETHER_JAX_CACHE_DIR"] = "off"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "f.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -1,13 +1,16 @@
-"""Five-panel retrieval figures in the layout of the paper's Figs. 2-4."""
+"""Five-panel retrieval figures in the layout of the paper's Figs. 2-4, and figures for
+files.
+
+Importing this module leaves matplotlib's backend alone (a notebook keeps its inline
+one).  Figures written to files (`save_retrieval_figure`, the sweep and tuning reports'
+plots) are plain `matplotlib.figure.Figure`s, drawn by the Agg renderer when saved, with
+no pyplot state and no display; `retrieval_figure` makes a pyplot figure, for showing.
+"""
 
 from __future__ import annotations
 
-import matplotlib
-
-matplotlib.use("Agg")  # headless by default; notebooks may switch backends before import
-
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.figure
+import numpy as np
 
 PANELS = (
     "a) Length and rotations",
@@ -18,10 +21,10 @@ PANELS = (
 )
 
 
-def pyplot():
-    """matplotlib.pyplot for figures written to files (the headless Agg backend)."""
-    matplotlib.use("Agg")
-    return plt
+def figure_for_file(**kwargs) -> matplotlib.figure.Figure:
+    """A figure to draw and save (`fig.savefig(path)`), independent of the backend and of
+    pyplot: nothing to close, nothing shown.  `kwargs` go to `Figure` (figsize, layout)."""
+    return matplotlib.figure.Figure(**kwargs)
 
 
 def _valid(history):
@@ -30,13 +33,26 @@ def _valid(history):
     return {k: v[keep] for k, v in h.items()}
 
 
-def retrieval_figure(history, title: str = "", summary: dict | None = None):
-    """Figure with panels a-e (paper's Figs. 2-4) from a `Result.history` (one trajectory).
+FIGSIZE = (8.5, 13)
 
-    The time axis is hours; angles in degrees; thrusts and tensions in N; L in km."""
+
+def retrieval_figure(history, title: str = "", summary: dict | None = None):
+    """A pyplot figure with panels a-e (the paper's Figs. 2-4) from a `Result.history` (one
+    trajectory), for showing (e.g. inline in a notebook).
+
+    The time axis is hours; angles in degrees; thrusts and tensions in N; L in km.
+    `summary` (a `summary_to_json` dict) adds the status, time and impulse to the title."""
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=FIGSIZE, layout="constrained")
+    return draw_retrieval(fig, history, title, summary)
+
+
+def draw_retrieval(fig, history, title: str = "", summary: dict | None = None):
+    """Draw the five panels into the empty figure `fig`; returns it."""
     h = _valid(history)
     t_h = h["t"] / 3600.0
-    fig, axes = plt.subplots(5, 1, figsize=(8.5, 13), sharex=True, constrained_layout=True)
+    axes = fig.subplots(5, 1, sharex=True)
     ax = axes[0]
     ax.plot(t_h, np.degrees(h["alpha_minus_pi"]), label=r"$\alpha-\pi$ [deg]")
     ax.plot(t_h, np.degrees(h["gamma"]), label=r"$\gamma$ [deg]")
@@ -91,7 +107,9 @@ def retrieval_figure(history, title: str = "", summary: dict | None = None):
 
 
 def save_retrieval_figure(history, path, title: str = "", summary: dict | None = None):
-    fig = retrieval_figure(history, title=title, summary=summary)
+    """The figure of `retrieval_figure`, saved to `path` (110 dpi); returns `path`."""
+    fig = draw_retrieval(
+        figure_for_file(figsize=FIGSIZE, layout="constrained"), history, title, summary
+    )
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path

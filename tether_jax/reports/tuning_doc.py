@@ -12,7 +12,7 @@ from pathlib import Path
 
 from .. import tuning
 from ..io import write_bytes_atomic, write_json
-from ..plots import pyplot
+from ..plots import figure_for_file
 from ..tuning import TERMS, Objective, describe
 
 SPECS = {
@@ -133,10 +133,10 @@ def run_scenario(
 
 
 def _plot_history(history, path: Path, title: str) -> Path:
-    plt = pyplot()
 
     it = [e["iteration"] for e in history]
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.6))
+    fig = figure_for_file(figsize=(10, 3.6))
+    a, b = fig.subplots(1, 2)
     a.plot(it, [e["loss"] for e in history], "k-o", ms=3, label="batch loss")
     for t in TERMS:
         vals = [e["terms"][t] for e in history]
@@ -153,7 +153,6 @@ def _plot_history(history, path: Path, title: str) -> Path:
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..io import write_bytes_atomic
-from ..plots import pyplot
+from ..plots import figure_for_file
 from ..solve import SUMMARY_UNITS, Status
 from ._loop import INVALID_WARN_FRACTION
 from .store import read_results, table_metadata
@@ -198,10 +198,6 @@ def _worst_cases(cols, inputs, k):
 # ---- plots ---------------------------------------------------------------------------
 
 
-def _plt():
-    return pyplot()
-
-
 def _status_scatter(ax, x, y, names, **kw):
     for name, color in STATUS_COLORS.items():
         m = (names == name) & np.isfinite(x) & np.isfinite(y)
@@ -210,8 +206,8 @@ def _status_scatter(ax, x, y, names, **kw):
 
 
 def plot_histograms(cols, path):
-    plt = _plt()
-    fig, axes = plt.subplots(2, 2, figsize=(10, 7), constrained_layout=True)
+    fig = figure_for_file(figsize=(10, 7), layout="constrained")
+    axes = fig.subplots(2, 2)
     status = np.asarray(cols["status"])
     panels = (
         ("impulse_total_Ns", "total impulse [N s]", 1.0),
@@ -236,12 +232,11 @@ def plot_histograms(cols, path):
         ax.set_ylabel("samples")
         ax.legend(fontsize=8)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def plot_impulse_vs_tension(cols, path):
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(7, 5), constrained_layout=True)
+    fig = figure_for_file(figsize=(7, 5), layout="constrained")
+    ax = fig.subplots()
     _status_scatter(
         ax,
         np.asarray(cols["min_tension_N"], dtype=float),
@@ -253,7 +248,6 @@ def plot_impulse_vs_tension(cols, path):
     ax.axvline(0.0, color="k", lw=0.8, ls=":")
     ax.legend(fontsize=8)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def plot_map(cols, x, y, color, path):
@@ -262,8 +256,8 @@ def plot_map(cols, x, y, color, path):
     at the slack stop), grey for failed and invalid ones."""
     import matplotlib.colors as mcolors
 
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(7, 5.5), constrained_layout=True)
+    fig = figure_for_file(figsize=(7, 5.5), layout="constrained")
+    ax = fig.subplots()
     xs, ys = (np.asarray(cols[k], dtype=float) for k in (x, y))
     c = np.asarray(cols[color], dtype=float)
     status = np.asarray(cols["status"])
@@ -301,7 +295,6 @@ def plot_map(cols, x, y, color, path):
     ax.set_ylabel(y)
     ax.legend(fontsize=8)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 # ---- Markdown ------------------------------------------------------------------------
