@@ -22,7 +22,16 @@ GAIN_NAMES = ("K_gamma", "K_A1", "K_A2", "K_0", "K_alpha", "K_B1", "K_B2")
 
 
 class Gain(eqx.Module):
-    """One gain as an affine law in nu and 1/(-eta')."""
+    """One gain as an affine law in nu and 1/(-eta').
+
+    K = [c^2(gamma) if cos2_gamma] * (const + per_nu * nu) + per_inv_eta / (-eta').
+
+    Attributes:
+        const: constant term (nondimensional).
+        per_nu: coefficient of nu (nondimensional).
+        per_inv_eta: coefficient of 1/(-eta') (nondimensional).
+        cos2_gamma: multiply the affine part in nu by cos^2(gamma) (static).
+    """
 
     const: float = 0.0
     per_nu: float = 0.0
@@ -30,11 +39,29 @@ class Gain(eqx.Module):
     cos2_gamma: bool = eqx.field(static=True, default=False)
 
     def __call__(self, nu, eta_p, gamma):
-        """K itself (singular at eta' = 0 when per_inv_eta != 0)."""
+        """K itself (singular at eta' = 0 when per_inv_eta != 0).
+
+        Args:
+            nu: nu = rho_t L / m_s, the tether-to-subsatellite mass ratio.
+            eta_p: eta', the nondimensional length rate.
+            gamma: out-of-plane angle gamma [rad].
+
+        Returns:
+            The gain K (nondimensional).
+        """
         return self._base(nu, gamma) + self.per_inv_eta / (-eta_p)
 
     def times_eta(self, nu, eta_p, gamma):
-        """K eta', the product every law uses: finite at eta' = 0 (no 0/0)."""
+        """K eta', the product every law uses: finite at eta' = 0 (no 0/0).
+
+        Args:
+            nu: nu = rho_t L / m_s, the tether-to-subsatellite mass ratio.
+            eta_p: eta', the nondimensional length rate.
+            gamma: out-of-plane angle gamma [rad].
+
+        Returns:
+            K * eta' (nondimensional).
+        """
         return self._base(nu, gamma) * eta_p - self.per_inv_eta
 
     def _base(self, nu, gamma):
@@ -45,7 +72,19 @@ class Gain(eqx.Module):
 
 
 class Gains(eqx.Module):
-    """Gains of Eqs. 13, 15, 16 (nondimensional) and L_T [m]."""
+    """Gains of Eqs. 13, 15, 16 (nondimensional) and L_T [m].
+
+    Attributes:
+        K_gamma: gain on gamma' in T_gamma (Eq. 13).
+        K_A1: gain on A1' in T_gamma (Eq. 13).
+        K_A2: gain on A2' in T_gamma (Eq. 13).
+        K_0: constant term of T_alpha (Eq. 15).
+        K_alpha: gain on alpha' in T_alpha (Eq. 15).
+        K_B1: gain on B1' in T_alpha (Eq. 15).
+        K_B2: gain on B2' in T_alpha (Eq. 15).
+        K_c: gain on C1' + C2' in T_c (Eq. 16), nondimensional.
+        L_T: length [m] below which T_c adds the tension floor (Eq. 16).
+    """
 
     K_gamma: Gain
     K_A1: Gain
@@ -59,11 +98,16 @@ class Gains(eqx.Module):
 
 
 def fig2_gains() -> Gains:
-    """Fig. 2 gains: K_gamma = 2 + nu + 2/(-c~), K_A1 = 10/(-c~), K_A2 = 20/(-c~),
-    K_0 = c^2 g (2 + nu), K_alpha = K_0 + 2/(-c~), K_B = K_A, K_c = 1, L_T = 3 km.
+    """The gains of Fig. 2.
 
-    With eta' = c~ throughout Fig. 2, 1/(-c~) is the 1/(-eta') term, so the same gains
-    follow any c~ of the exponential schedule."""
+    K_gamma = 2 + nu + 2/(-c~), K_A1 = 10/(-c~), K_A2 = 20/(-c~), K_0 = c^2 g (2 + nu),
+    K_alpha = K_0 + 2/(-c~), K_B = K_A, K_c = 1, L_T = 3 km.  With eta' = c~ throughout
+    Fig. 2, 1/(-c~) is the 1/(-eta') term, so the same gains follow any c~ of the
+    exponential schedule.
+
+    Returns:
+        The `Gains` of Fig. 2.
+    """
     k_a1 = Gain(per_inv_eta=10.0)
     k_a2 = Gain(per_inv_eta=20.0)
     return Gains(
@@ -80,8 +124,14 @@ def fig2_gains() -> Gains:
 
 
 def fig4_gains() -> Gains:
-    """Fig. 4: K_gamma = K_alpha = 2 + 2/(-eta'), K_A1 = K_B1 = 3/k + 10/(-eta'),
-    K_A2 = K_B2 = 2 K_A1, K_0 = 2, K_c = 5, L_T = 3 km."""
+    """The gains of Fig. 4.
+
+    K_gamma = K_alpha = 2 + 2/(-eta'), K_A1 = K_B1 = 3/k + 10/(-eta'), K_A2 = K_B2 = 2 K_A1,
+    K_0 = 2, K_c = 5, L_T = 3 km.
+
+    Returns:
+        The `Gains` of Fig. 4.
+    """
     k_a1 = Gain(3.0 / K_CONST, 0.0, 10.0)
     k_a2 = Gain(6.0 / K_CONST, 0.0, 20.0)
     k_rot = Gain(2.0, 0.0, 2.0)
@@ -89,7 +139,13 @@ def fig4_gains() -> Gains:
 
 
 def eq18_gains() -> Gains:
-    """Eq. 18 (Fig. 3): rotation-rate and range-rate feedback only, K_c = 5."""
+    """The gains of Eq. 18 (Fig. 3): rotation-rate and range-rate feedback only.
+
+    K_gamma = K_alpha = 2 + 2/(-eta'), K_A = K_B = 0, K_0 = 2, K_c = 5, L_T = 3 km.
+
+    Returns:
+        The `Gains` of Eq. 18.
+    """
     k_rot = Gain(2.0, 0.0, 2.0)
     z = Gain()
     return Gains(k_rot, z, z, Gain(2.0), k_rot, z, z, K_c=5.0, L_T=3000.0)
@@ -98,10 +154,15 @@ def eq18_gains() -> Gains:
 class ThrustLimit(eqx.Module):
     """Saturation of each thrust at +-T_max [N].
 
-    `sharpness` = None is the paper's hard clip.  A positive value s gives the smooth
-    clip T_max * (u - sp(u - 1) + sp(-u - 1)), u = T / T_max, sp(z) = log(1 + e^{s z})/s,
-    which is linear for |u| << 1, tends to +-T_max, has a non-zero gradient everywhere
-    and recovers the hard clip as s -> infinity (used for gradient-based tuning)."""
+    Calling it with (T, T_max) [N] returns the saturated thrusts [N].
+
+    Attributes:
+        sharpness: None (default) is the paper's hard clip.  A positive value s gives the
+            smooth clip T_max * (u - sp(u - 1) + sp(-u - 1)), u = T / T_max,
+            sp(z) = log(1 + e^{s z})/s, which is linear for |u| << 1, tends to +-T_max, has
+            a non-zero gradient everywhere and recovers the hard clip as s -> infinity
+            (used for gradient-based tuning).  Static.
+    """
 
     sharpness: float | None = eqx.field(static=True, default=None)
 
@@ -118,7 +179,21 @@ class ThrustLimit(eqx.Module):
 
 
 def nondimensional_thrusts(gains: Gains, q, qd, eta_p, nu, omega_c, L):
-    """(T~_alpha, T~_gamma, T~_c) from Eqs. 15, 13, 16, before saturation."""
+    """The nondimensional thrusts of Eqs. 15, 13, 16, before saturation.
+
+    Args:
+        gains: the control `Gains`.
+        q: generalized coordinates (8,).
+        qd: their rates q' (8,).
+        eta_p: eta', the nondimensional length rate.
+        nu: nu = rho_t L / m_s, the tether-to-subsatellite mass ratio.
+        omega_c: omega_c = sqrt(EA / (m_s L thetadot^2)), the nondimensional longitudinal
+            frequency multiplying K_c in Eq. 16.
+        L: tether length [m] (for the Eq. 16 floor below L_T).
+
+    Returns:
+        (T~_alpha, T~_gamma, T~_c) stacked (3,), nondimensional.
+    """
     gamma = q[1]
     Ke = {n: getattr(gains, n).times_eta(nu, eta_p, gamma) for n in GAIN_NAMES}  # K eta'
     dal, dga, da1, da2, db1, db2, dc1, dc2 = (qd[i] for i in range(8))
@@ -130,7 +205,16 @@ def nondimensional_thrusts(gains: Gains, q, qd, eta_p, nu, omega_c, L):
 
 
 def control_forces(T_newton, q, scale):
-    """S (8,) from thrusts (T_alpha, T_gamma, T_c) [N] via the exact Eq. 8."""
+    """The generalized forces S of the thrusts, by the exact Eq. 8.
+
+    Args:
+        T_newton: thrusts (T_alpha, T_gamma, T_c) (3,) [N].
+        q: generalized coordinates (8,).
+        scale: m_s L thetadot^2 [N], the unit of the nondimensional forces (Eq. 9).
+
+    Returns:
+        S (8,), nondimensional.
+    """
     cs = 1.0 + q[6] + q[7]
     Ta, Tg, Tc = T_newton[0] / scale, T_newton[1] / scale, T_newton[2] / scale
     zero = jnp.zeros_like(Ta)
@@ -140,18 +224,25 @@ def control_forces(T_newton, q, scale):
 
 
 class Control(eqx.Module):
-    """Thruster control: gains, the length below which the thrusters fire, saturation,
-    and what the laws see.
+    """Thruster control: gains, where the thrusters fire, saturation, and what the laws see.
 
-    measured: if True, the laws are fed the state reconstructed from the sensors of
-    Eqs. 19-20 (bowing angles, range, rotations and their rates; `measurements.py`),
-    optionally corrupted by `noise` (seeded, smooth Gaussian noise and bias per
-    sensor) instead of the true state.
+    Attributes:
+        gains: the `Gains` of Eqs. 13, 15, 16.
+        L_on: the thrusters fire for L <= L_on [m] (Fig. 2: always; Figs. 3/4: 20 km).
+        limit: the `ThrustLimit` saturation.
+        measured: if True, the laws are fed the state reconstructed from the sensors of
+            Eqs. 19-20 (bowing angles, range, rotations and their rates;
+            `measurements.py`), optionally corrupted by `noise`, instead of the true
+            state.  Static.
+        noise: `SensorNoise` (seeded, smooth Gaussian noise and bias per sensor) or None.
+        gate_width: None (default) switches the thrusters on at L = L_on exactly (the
+            paper); a positive width w [m] replaces that step by the logistic
+            1 / (1 + exp((L - L_on) / w)), so that the loss is differentiable in L_on and
+            across the switch (gradient-based tuning).  Static.
 
-    gate_width: None (default) switches the thrusters on at L = L_on exactly (the
-    paper); a positive width w [m] replaces that step by the logistic
-    1 / (1 + exp((L - L_on) / w)), so that the loss is differentiable in L_on and
-    across the switch (gradient-based tuning)."""
+    Raises:
+        ValueError: gate_width is neither None nor > 0.
+    """
 
     gains: Gains
     L_on: float = 1e12  # thrusters fire for L <= L_on [m] (Fig. 2: always; Figs. 3/4: 20 km)

@@ -21,7 +21,9 @@ LONGITUDINAL_MODELS: list[str] = ["full", "quasi_static"]
 class ModelOptions(eqx.Module):
     """Selects corrected or printed forms of the ambiguous coefficients of A2-A8.
 
-    Attributes (default = corrected; see docs/model.md, "Errata" for each):
+    The defaults are the corrected model; docs/model.md, "Errata", documents each field.
+
+    Attributes:
         coupling_83_times_eta: A3-A6 and Eqs. 11/12/14 A1'<->A2' coupling is
             +-(8/3) eta' (True) or the printed constant +-8/3 (False).
         energy_consistent_c2_stiffness: -40/(3 pi^2) C2 A2 in A3/A5 and
@@ -45,9 +47,16 @@ class ModelOptions(eqx.Module):
             the fast mode's oscillation by its adiabatic action (`model/_quasi_static.py`,
             docs/model.md "Quasi-static C2").
         quasi_static_ratio: with longitudinal="quasi_static", the full model runs until
-            omega_fast / omega_slow of the longitudinal block reaches this ratio (about
-            15 km in Fig. 2 for 15), then the reduced model takes over; 0 = reduced from
-            the start.  The ratio is the safety rule of the reduction (docs/model.md).
+            omega_fast / omega_slow of the longitudinal block reaches this ratio (the
+            length at which the default 15 is reached in Fig. 2 is in docs/model.md,
+            "Quasi-static C2"), then the reduced model takes over; 0 = reduced from the
+            start.  The ratio is the safety rule of the reduction.  An array leaf:
+            changing it does not recompile.
+
+    Raises:
+        ValueError: a4_a6_eta_coefficient is not 3 or 4, a8_length_constant not 0.25 or
+            0.5, slack_criterion or longitudinal not one of the names above (or a
+            registered model), or a concrete quasi_static_ratio < 0.
     """
 
     coupling_83_times_eta: bool = eqx.field(static=True, default=True)
@@ -81,7 +90,14 @@ class ModelOptions(eqx.Module):
 
     @classmethod
     def printed(cls, **overrides) -> ModelOptions:
-        """The equations as printed in the paper (OCR copy), where legible."""
+        """The equations as printed in the paper (OCR copy), where legible.
+
+        Args:
+            **overrides: fields to set on top of the printed forms.
+
+        Returns:
+            The `ModelOptions` of the printed equations.
+        """
         kw = dict(
             coupling_83_times_eta=False,
             energy_consistent_c2_stiffness=False,

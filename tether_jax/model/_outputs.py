@@ -13,25 +13,54 @@ from ._system import System
 
 
 def strain_envelope(q, swing):
-    """(low, high), each (2,): the strain at the shuttle and subsatellite ends minus and
-    plus `swing` (2,), the amplitude of the fast longitudinal oscillation (zero in the
-    full model, whose strains include it).  Multiply by `Params.EA` for tensions [N]."""
+    """The envelope of the end strains: the strains minus and plus the fast swing.
+
+    Multiply by `Params.EA` for tensions [N].
+
+    Args:
+        q: generalized coordinates (8,).
+        swing: the amplitude (2,) of the fast longitudinal oscillation at the shuttle and
+            subsatellite ends (zero in the full model, whose strains include it).
+
+    Returns:
+        (low, high), each (2,): the strain at the shuttle and subsatellite ends minus and
+        plus `swing` (nondimensional).
+    """
     eps = jnp.stack(end_strains(q))
     return eps - swing, eps + swing
 
 
 def end_strain_envelope(sys: System, theta, y):
-    """`strain_envelope` at a state of either longitudinal model."""
+    """`strain_envelope` at a state of either longitudinal model.
+
+    Args:
+        sys: the `System`.
+        theta: true anomaly [rad].
+        y: the state.
+
+    Returns:
+        (low, high), each (2,), as `strain_envelope`.
+    """
     q, _, _, swing = physical_state(sys, theta, y)
     return strain_envelope(q, swing)
 
 
 def slack_measure(sys: System, theta, y):
-    """> 0 while taut; the slack event fires at its zero crossing.
+    """A measure that is > 0 while the tether is taut; the slack event fires at its zero.
 
-    `ModelOptions.slack_criterion`: "end_strain" (the lower envelope of both end strains,
-    bowing included), "c1" (C1 minus the shuttle-end swing: the paper's "C1 becomes
-    zero") or "linear" (min of the linear end strains C1 and C1 + 3 C2, minus the swing)."""
+    `ModelOptions.slack_criterion` chooses it: "end_strain" (the lower envelope of both
+    end strains, bowing included), "c1" (C1 minus the shuttle-end swing: the paper's "C1
+    becomes zero") or "linear" (min of the linear end strains C1 and C1 + 3 C2, minus the
+    swing).
+
+    Args:
+        sys: the `System`.
+        theta: true anomaly [rad].
+        y: the state.
+
+    Returns:
+        The slack measure (a strain, nondimensional).
+    """
     criterion = sys.options.slack_criterion
     q, _, _, swing = physical_state(sys, theta, y)
     if criterion == "end_strain":
@@ -42,9 +71,18 @@ def slack_measure(sys: System, theta, y):
 
 
 def outputs_and_q(sys: System, theta, y):
-    """(outputs, q) from one evaluation: outputs a dict of scalars (SI) — L [m], the end
-    tensions and their swings [N], the thrusts [N] — with the instantaneous tensions
-    (full model) or the slow, mean ones (quasi-static model), and q the coordinates."""
+    """The user-facing quantities and the coordinates, from one evaluation.
+
+    Args:
+        sys: the `System`.
+        theta: true anomaly [rad].
+        y: the state.
+
+    Returns:
+        (outputs, q): outputs a dict of scalars (SI) — L [m], the end tensions and their
+        swings [N], the thrusts [N] — with the instantaneous tensions (full model) or the
+        slow, mean ones (quasi-static model); q the coordinates (8,).
+    """
     p = sys.params
     q, qd, eta, swing, T = state_and_thrusts(sys, theta, y)
     eps0, eps1 = end_strains(q)
@@ -62,5 +100,14 @@ def outputs_and_q(sys: System, theta, y):
 
 
 def outputs(sys: System, theta, y):
-    """The user-facing quantities of `outputs_and_q` alone."""
+    """The user-facing quantities of `outputs_and_q` alone.
+
+    Args:
+        sys: the `System`.
+        theta: true anomaly [rad].
+        y: the state.
+
+    Returns:
+        The dict of scalars (SI) of `outputs_and_q`.
+    """
     return outputs_and_q(sys, theta, y)[0]

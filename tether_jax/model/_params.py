@@ -39,8 +39,32 @@ class Params(eqx.Module):
     """Physical parameters of the shuttle-tether-subsatellite system (SI units).
 
     All fields are array leaves, so a batch of parameter sets is a `Params` whose
-    leaves carry a leading batch axis (see `tether_jax.sweep`).  Construction with
-    concrete values validates them and raises `ValueError` naming the field.
+    leaves carry a leading batch axis (see `tether_jax.sweep`).
+
+    Attributes:
+        m_s: subsatellite mass [kg].
+        drag_coefficient: C_D of the spherical subsatellite [-].
+        projected_area: S of the subsatellite [m^2].
+        tether_diameter: d [m].
+        youngs_modulus: E [Pa].
+        tether_density: material density [kg/m^3].
+        tether_drag_coefficient: C_D of the tether cylinder [-].
+        orbit_rate: mean motion omega [rad/s].
+        eccentricity: e [-].
+        inclination: i [rad] (default polar).
+        L_initial: L_i [m].
+        L_final: final length [m].
+        thrust_limit: |T| per thruster [N].
+        mu: gravitational parameter [m^3/s^2].
+        earth_radius: [m].
+        earth_rotation_rate: [rad/s].
+        kv_retardation_time: Kelvin-Voigt retardation time [s], used only with
+            `ModelOptions(kelvin_voigt=True)`; default loss factor 1e-3 at 1 Hz
+            (docs/model.md, "Material damping").
+
+    Raises:
+        ValueError: at construction with concrete values, naming the first invalid field
+            (`validate_params`).
     """
 
     m_s: float = 170.0  # subsatellite mass [kg]
@@ -117,7 +141,17 @@ _NON_NEGATIVE = (
 
 
 def validate_params(p: Params) -> None:
-    """Raise `ValueError` naming the first invalid field.  Skipped for traced values."""
+    """Check every concrete field of `p`; traced values are skipped.
+
+    Every field must be finite, the positive ones > 0, the non-negative ones >= 0,
+    0 <= e < 1, 0 <= i <= pi and L_final < L_initial.
+
+    Args:
+        p: the `Params` to check.
+
+    Raises:
+        ValueError: naming the first invalid field.
+    """
     for name in p.__dataclass_fields__:
         v = getattr(p, name)
         if not is_concrete(v):
@@ -145,10 +179,19 @@ def validate_params(p: Params) -> None:
 
 
 def params_valid(p: Params):
-    """The checks of `validate_params` as a jit-safe boolean: every field finite, the
-    positive ones > 0, the non-negative ones >= 0, 0 <= e < 1, 0 <= i <= pi and
-    L_final < L_initial.  Used inside the compiled solve, where values built with
-    `eqx.tree_at` (which skips `__check_init__`) must give a status, not a hang."""
+    """The checks of `validate_params` as a jit-safe boolean.
+
+    Every field finite, the positive ones > 0, the non-negative ones >= 0, 0 <= e < 1,
+    0 <= i <= pi and L_final < L_initial.  Used inside the compiled solve, where values
+    built with `eqx.tree_at` (which skips `__check_init__`) must give a status, not a
+    hang.
+
+    Args:
+        p: the `Params` (concrete or traced; batched leaves are reduced with all).
+
+    Returns:
+        A boolean scalar array: True where every check passes.
+    """
     v = {name: jnp.asarray(getattr(p, name)) for name in p.__dataclass_fields__}
     ok = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in v.values()]))
     for name in _POSITIVE:
@@ -161,8 +204,17 @@ def params_valid(p: Params):
 
 
 def retardation_time(loss_factor, frequency_hz):
-    """Kelvin-Voigt retardation time tau [s] with loss factor `loss_factor` [-] at
-    `frequency_hz` [Hz]: eta = omega tau."""
+    """Kelvin-Voigt retardation time with a given loss factor at a frequency.
+
+    The loss factor is eta = omega tau.
+
+    Args:
+        loss_factor: the loss factor eta [-].
+        frequency_hz: the frequency [Hz].
+
+    Returns:
+        tau [s].
+    """
     return loss_factor / (2.0 * math.pi * frequency_hz)
 
 
@@ -173,12 +225,28 @@ def paper_params(**overrides) -> Params:
     rho = 7900 kg/m^3 (these make the paper's initial C1 = 0.47e-2 and Fig. 4's
     C2 = -0.25e-3 the fixed-length equilibrium); circular polar orbit with
     omega = 1.1e-3 rad/s; retrieval 100 km -> 250 m; +-5 N thrusters.
+
+    Args:
+        **overrides: `Params` fields to change.
+
+    Returns:
+        The `Params`.
+
+    Raises:
+        ValueError: an override is invalid (`validate_params`).
     """
     return Params(**overrides)
 
 
 class Orbit(eqx.Module):
-    """Keplerian quantities at true anomaly theta (shuttle = system centre of mass)."""
+    """Keplerian quantities at true anomaly theta (shuttle = system centre of mass).
+
+    Attributes:
+        thetadot: d theta / dt [rad/s].
+        F: 2 e sin(theta) / (1 + e cos(theta)).
+        G: 1 / (1 + e cos(theta))   (mu/R^3 = G thetadot^2).
+        radius: shuttle orbit radius [m].
+    """
 
     thetadot: jax.Array  # d theta / dt [rad/s]
     F: jax.Array  # 2 e sin(theta) / (1 + e cos(theta))
@@ -187,7 +255,15 @@ class Orbit(eqx.Module):
 
 
 def orbit_at(p: Params, theta) -> Orbit:
-    """Orbit state at true anomaly theta (theta measured from perigee)."""
+    """Orbit state at true anomaly theta.
+
+    Args:
+        p: the `Params`.
+        theta: true anomaly [rad], measured from perigee.
+
+    Returns:
+        The `Orbit`.
+    """
     e = jnp.asarray(p.eccentricity)
     s, c = jnp.sin(theta), jnp.cos(theta)
     one_ec = 1.0 + e * c
@@ -198,7 +274,15 @@ def orbit_at(p: Params, theta) -> Orbit:
 
 
 class NDGroups(eqx.Module):
-    """The nondimensional groups entering A1-A8 at one instant."""
+    """The nondimensional groups entering A1-A8 at one instant.
+
+    Attributes:
+        nu: rho_t L / m_s (mass ratio).
+        omega_c2: omega_c^2 = EA / (m_s L thetadot^2).
+        Omega2: Omega^2 = EA / (rho_t L^2 thetadot^2) = omega_c^2 / nu.
+        F: 2 e sin(theta) / (1 + e cos(theta)).
+        G: 1 / (1 + e cos(theta)).
+    """
 
     nu: jax.Array
     omega_c2: jax.Array
@@ -208,7 +292,18 @@ class NDGroups(eqx.Module):
 
 
 def nd_groups(p: Params, L, thetadot, F=0.0, G=1.0) -> NDGroups:
-    """nu, omega_c^2, Omega^2 (and F, G) at unstretched length L [m]."""
+    """nu, omega_c^2, Omega^2 (and F, G) at an unstretched length.
+
+    Args:
+        p: the `Params`.
+        L: unstretched length [m].
+        thetadot: true-anomaly rate [rad/s].
+        F: the orbit's F (default 0, circular).
+        G: the orbit's G (default 1, circular).
+
+    Returns:
+        The `NDGroups`.
+    """
     nu = p.rho_t * L / p.m_s
     omega_c2 = p.EA / (p.m_s * L * thetadot**2)
     return NDGroups(
@@ -221,9 +316,15 @@ def nd_groups(p: Params, L, thetadot, F=0.0, G=1.0) -> NDGroups:
 
 
 def nd_groups_at_length(p: Params, L) -> dict:
-    """Nondimensional groups at length L [m] for a circular orbit (thetadot = omega).
+    """Nondimensional groups at a length for a circular orbit (thetadot = omega).
 
-    Returns a dict with `nu`, `omega_c`, `Omega`, `k` (all per radian of orbit)."""
+    Args:
+        p: the `Params`.
+        L: unstretched length [m].
+
+    Returns:
+        A dict with `nu`, `omega_c`, `Omega`, `k` (all per radian of orbit).
+    """
     g = nd_groups(p, jnp.asarray(L, dtype=float), jnp.asarray(p.orbit_rate))
     return {
         "nu": g.nu,
@@ -234,5 +335,14 @@ def nd_groups_at_length(p: Params, L) -> dict:
 
 
 def force_scale(p: Params, L, thetadot):
-    """m_s L thetadot^2 [N]: the unit of the nondimensional thrusts (Eq. 9)."""
+    """The unit of the nondimensional thrusts (Eq. 9).
+
+    Args:
+        p: the `Params`.
+        L: unstretched length [m].
+        thetadot: true-anomaly rate [rad/s].
+
+    Returns:
+        m_s L thetadot^2 [N].
+    """
     return p.m_s * L * thetadot**2

@@ -71,14 +71,21 @@ _SIN = np.sin(_PSI)
 
 
 def longitudinal_block(ctx: Context):
-    """(M, D, K, d8) of the (C1, C2) block in the symmetric rows (A7, A7 - nu A8), d8 the
-    C1', C2' coefficients of A8.
+    """The (C1, C2) block of A7/A8 in the symmetric rows (A7, A7 - nu A8).
 
     Written out from A7/A8 (the test suite checks them against the residual's
     derivatives); in the symmetric rows M and K are the kinetic and strain-energy
     matrices of the longitudinal displacement (K with the (C1 + C2) EL term of A7,
     EL = eta'^2 - F eta' with eta'' left out), D holds the eta' and F terms (the
-    Kelvin-Voigt part, tau K, is added by `fast_mode`)."""
+    Kelvin-Voigt part, tau K, is added by `fast_mode`).
+
+    Args:
+        ctx: the `Context` at this state.
+
+    Returns:
+        (M, D, K, d8): 2x2 nested tuples M, D, K (nondimensional) and d8, the C1', C2'
+        coefficients of A8.
+    """
     nd, ep = ctx.nd, ctx.eta_p
     nu, F, wc2, W2 = nd.nu, nd.F, nd.omega_c2, nd.Omega2
     kc = wc2 + ep**2 - F * ep  # omega_c^2 + EL
@@ -91,9 +98,21 @@ def longitudinal_block(ctx: Context):
 
 
 def fast_mode(ctx: Context, tau_theta):
-    """Frequency omega [per rad], shape offset s = phi1 + 1, modal mass m and damping d of
-    the fast longitudinal mode phi = (s - 1, 1), all free of the O(nu) cancellations that
-    a generic 2x2 eigen-solve would suffer at short lengths (nu ~ 1e-6 at 250 m)."""
+    """The fast longitudinal mode phi = (s - 1, 1) of the (C1, C2) block.
+
+    All its quantities are free of the O(nu) cancellations that a generic 2x2 eigen-solve
+    would suffer at short lengths, where nu is small (`nd_groups_at_length` gives nu for
+    a `Params` and length).
+
+    Args:
+        ctx: the `Context` at this state.
+        tau_theta: the Kelvin-Voigt retardation time in radians of orbit (0 without
+            material damping).
+
+    Returns:
+        (omega, s, m, d): frequency omega [per rad], shape offset s = phi1 + 1, modal mass
+        m and modal damping d.
+    """
     nu, wc2 = ctx.nd.nu, ctx.nd.omega_c2
     M, D, K, d8 = longitudinal_block(ctx)
     kc = K[0][0]
@@ -110,7 +129,15 @@ def fast_mode(ctx: Context, tau_theta):
 
 
 def slow_frequency(ctx: Context, omega_fast):
-    """omega of the slow longitudinal mode: lam_slow = det K / (det M lam_fast)."""
+    """The frequency of the slow longitudinal mode: lam_slow = det K / (det M lam_fast).
+
+    Args:
+        ctx: the `Context` at this state.
+        omega_fast: the fast mode's frequency [per rad] (`fast_mode`).
+
+    Returns:
+        omega_slow [per rad].
+    """
     nu, wc2 = ctx.nd.nu, ctx.nd.omega_c2
     kc = wc2 + ctx.eta_p**2 - ctx.nd.F * ctx.eta_p
     det_M = 8.0 * nu / 105.0 + 4.0 * nu**2 / 525.0
@@ -118,7 +145,17 @@ def slow_frequency(ctx: Context, omega_fast):
 
 
 def amplitude(J, omega):
-    """a = sqrt(2 J / omega), with a zero (and zero-gradient) branch at J = 0."""
+    """The fast mode's amplitude a = sqrt(2 J / omega).
+
+    With a zero (and zero-gradient) branch at J = 0.
+
+    Args:
+        J: the fast mode's adiabatic action.
+        omega: its frequency [per rad].
+
+    Returns:
+        a (0 where 2 J / omega <= 0).
+    """
     x = 2.0 * J / omega
     pos = x > 0.0
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, x, 1.0)), 0.0)
@@ -208,8 +245,19 @@ def _evaluate(sys: System, theta, y) -> _Evaluation:
 
 
 def vector_field(theta, y, sys: System):
-    """dy/dtheta of the quasi-static model; same state layout as the full model, with the
-    fast mode's action J in the slot of C2 and 0 in that of C2'."""
+    """dy/dtheta of the quasi-static model.
+
+    The same state layout as the full model, with the fast mode's action J in the slot of
+    C2 and 0 in that of C2'.
+
+    Args:
+        theta: true anomaly [rad].
+        y: the quasi-static state.
+        sys: the `System`.
+
+    Returns:
+        dy/dtheta, shaped like y.
+    """
     e = _evaluate(sys, theta, y)
     dJ = -(e.d / e.m) * e.J + e.power / (e.m * e.omega)
     dt_dtheta = 1.0 / e.ctx.orbit.thetadot
@@ -219,17 +267,36 @@ def vector_field(theta, y, sys: System):
 
 
 def state_and_thrusts(sys: System, theta, y):
-    """(q, q', eta, swing, T): q with the slaved C2, q' with C2' = 0, the fast-mode strain
-    amplitude at the shuttle and subsatellite ends (2,), and the phase-averaged thrusts
-    [N]."""
+    """The coordinates a user reads, the fast swing and the phase-averaged thrusts.
+
+    Args:
+        sys: the `System`.
+        theta: true anomaly [rad].
+        y: the quasi-static state.
+
+    Returns:
+        (q, q', eta, swing, T): q with the slaved C2, q' with C2' = 0, eta, the fast-mode
+        strain amplitude at the shuttle and subsatellite ends (2,), and the
+        phase-averaged thrusts (3,) [N].
+    """
     e = _evaluate(sys, theta, y)
     swing = e.a * jnp.stack([jnp.abs(e.s - 1.0), jnp.abs(e.s + 2.0)])  # |phi1|, |phi1 + 3|
     return e.q.at[C2].set(e.c2), e.qd, e.eta, swing, e.T_mean
 
 
 def frequency_ratio(sys: System, theta, y):
-    """omega_fast / omega_slow of the longitudinal block at this state (the hand-over
-    criterion of the two-phase quasi-static solve)."""
+    """omega_fast / omega_slow of the longitudinal block at this state.
+
+    The hand-over criterion of the two-phase quasi-static solve.
+
+    Args:
+        sys: the `System`.
+        theta: true anomaly [rad].
+        y: a full-model state.
+
+    Returns:
+        The frequency ratio (nondimensional).
+    """
     q, qd, eta = unpack(y)
     ctx = context(sys, theta, q, qd, eta)
     omega = fast_mode(ctx, 0.0)[0]
@@ -237,9 +304,20 @@ def frequency_ratio(sys: System, theta, y):
 
 
 def reduce_initial_state(sys: System, y0, theta=0.0):
-    """Full-model y0 -> quasi-static y0: project the initial departure of (C1, C2) from
-    the slow manifold on the fast mode (M-orthogonally), keep its action J0 in the C2
-    slot, and remove the fast mode's C1 component from C1 and C1'."""
+    """The quasi-static state that starts from a full-model state.
+
+    Projects the initial departure of (C1, C2) from the slow manifold on the fast mode
+    (M-orthogonally), keeps its action J0 in the C2 slot, and removes the fast mode's C1
+    component from C1 and C1'.
+
+    Args:
+        sys: the `System`.
+        y0: the full-model state.
+        theta: true anomaly [rad] of y0.
+
+    Returns:
+        The quasi-static y0.
+    """
     theta = jnp.asarray(theta, y0.dtype)
     q, qd, eta = unpack(y0)
     c2_0, dc2_0 = q[C2], qd[C2]
@@ -263,9 +341,19 @@ def reduce_initial_state(sys: System, y0, theta=0.0):
 
 
 class QuasiStaticModel(AbstractLongitudinalModel):
-    """C2 slaved to its quasi-static value, its fast oscillation carried by its adiabatic
-    action; run after the full model, once omega_fast / omega_slow reaches
-    `ModelOptions.quasi_static_ratio` (the two-phase solve)."""
+    """C2 slaved to its quasi-static value, its fast oscillation carried by its action.
+
+    The adiabatic action of the fast mode is integrated in the slot of C2.  It runs after
+    the full model, once omega_fast / omega_slow reaches `ModelOptions.quasi_static_ratio`
+    (the two-phase solve).  The methods are those of `AbstractLongitudinalModel`.
+
+    Attributes:
+        name: "quasi_static".
+        resolves_fast_mode: False (its swing is an envelope: step ends suffice).
+        two_phase: True.
+        event_root_tol: (rtol, atol) [rad] of the event root find, loosened because the
+            slaved solve in its slack measure is noisy near machine precision.
+    """
 
     name: ClassVar[str] = "quasi_static"
     resolves_fast_mode: ClassVar[bool] = False  # its swing is an envelope: step ends suffice

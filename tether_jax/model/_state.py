@@ -35,17 +35,41 @@ THRUSTERS = ("alpha", "gamma", "c")
 
 
 def unpack(y):
-    """(q, q', eta) of a state y."""
+    """Split a state into its coordinates, their rates and eta.
+
+    Args:
+        y: a state (N_STATE,).
+
+    Returns:
+        (q (8,), q' (8,), eta).
+    """
     return y[Q], y[QD], y[ETA]
 
 
 def length(p, eta):
-    """L = L_initial exp(eta) [m] (p: `Params`)."""
+    """The unstretched length L = L_initial exp(eta).
+
+    Args:
+        p: the `Params`.
+        eta: ln(L / L_initial).
+
+    Returns:
+        L [m].
+    """
     return p.L_initial * jnp.exp(eta)
 
 
 def initial_state(q0, qd0=None, dtype=jnp.float64):
-    """y0 from q0 (8,) [and q0' (8,)], with eta = t = impulses = 0."""
+    """The initial state, with eta = t = impulses = 0.
+
+    Args:
+        q0: initial coordinates (8,).
+        qd0: initial rates q0' (8,) (default zeros).
+        dtype: the state's dtype.
+
+    Returns:
+        y0 (N_STATE,).
+    """
     q0 = jnp.asarray(q0, dtype=dtype)
     qd0 = jnp.zeros_like(q0) if qd0 is None else jnp.asarray(qd0, dtype=dtype)
     return jnp.concatenate([q0, qd0, jnp.zeros((5,), dtype=dtype)])

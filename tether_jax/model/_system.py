@@ -23,7 +23,14 @@ from .schedules import AbstractSchedule
 
 
 class System(eqx.Module):
-    """Everything the vector field needs: the `args` pytree of diffrax."""
+    """Everything the vector field needs: the `args` pytree of diffrax.
+
+    Attributes:
+        params: the `Params`.
+        control: the thruster `Control`.
+        schedule: the length schedule (`AbstractSchedule`).
+        options: the `ModelOptions` (default: the corrected model).
+    """
 
     params: Params
     control: Control
@@ -32,7 +39,15 @@ class System(eqx.Module):
 
 
 class Context(eqx.Module):
-    """Per-evaluation quantities shared by the stages of the vector field."""
+    """Per-evaluation quantities shared by the stages of the vector field.
+
+    Attributes:
+        orbit: the `Orbit` at this true anomaly.
+        L: unstretched length [m].
+        nd: the `NDGroups` at this state.
+        eta_p: eta' from the schedule.
+        scale: m_s L thetadot^2 [N], the unit of the nondimensional forces (Eq. 9).
+    """
 
     orbit: Orbit
     L: jax.Array
@@ -51,7 +66,18 @@ def context(sys: System, theta, q, qd, eta) -> Context:
 
 
 def raw_thrusts(sys: System, theta, q, qd, ctx: Context):
-    """Thrusts [N] of Eqs. 13, 15, 16 before saturation and gating."""
+    """The thrusts of Eqs. 13, 15, 16 before saturation and gating.
+
+    Args:
+        sys: the `System`.
+        theta: true anomaly [rad].
+        q: coordinates (8,).
+        qd: their rates (8,).
+        ctx: the `Context` at this state.
+
+    Returns:
+        (T_alpha, T_gamma, T_c) (3,) [N].
+    """
     ctl = sys.control
     if ctl.measured:  # Eqs. 19-20: the laws see the sensors' reconstruction
         q, qd = measured_state(q, qd, ctx.L, ctx.eta_p, theta, ctl.noise)
@@ -61,8 +87,18 @@ def raw_thrusts(sys: System, theta, q, qd, ctx: Context):
 
 
 def apply_limit(sys: System, ctx: Context, T):
-    """Saturation at +-T_max and the switch-on at L_on (hard, or logistic of width
-    `gate_width`)."""
+    """Saturation at +-T_max and the switch-on at L_on.
+
+    The switch-on is hard, or the logistic of width `Control.gate_width`.
+
+    Args:
+        sys: the `System`.
+        ctx: the `Context` at this state.
+        T: thrusts (3,) [N].
+
+    Returns:
+        The applied thrusts (3,) [N].
+    """
     ctl = sys.control
     T = ctl.limit(T, sys.params.thrust_limit)
     if ctl.gate_width is None:
@@ -71,21 +107,54 @@ def apply_limit(sys: System, ctx: Context, T):
 
 
 def tau_theta(sys: System, ctx: Context):
-    """Kelvin-Voigt retardation time in true anomaly [rad] (0 with damping off)."""
+    """The Kelvin-Voigt retardation time in true anomaly.
+
+    Args:
+        sys: the `System`.
+        ctx: the `Context` at this state.
+
+    Returns:
+        tau thetadot [rad] (0.0 unless `ModelOptions.kelvin_voigt`).
+    """
     if not sys.options.kelvin_voigt:
         return 0.0
     return sys.params.kv_retardation_time * ctx.orbit.thetadot  # d/dt = thetadot d/dtheta
 
 
 def kelvin_voigt(sys: System, ctx: Context, q, qd):
-    """Material-damping generalized forces (0 unless `ModelOptions.kelvin_voigt`)."""
+    """The material-damping generalized forces.
+
+    Args:
+        sys: the `System`.
+        ctx: the `Context` at this state.
+        q: coordinates (8,).
+        qd: their rates (8,).
+
+    Returns:
+        The forces (8,), nondimensional (0.0 unless `ModelOptions.kelvin_voigt`).
+    """
     if not sys.options.kelvin_voigt:
         return 0.0
     return kelvin_voigt_forces(q, qd, ctx.nd, tau_theta(sys, ctx))
 
 
 def acceleration_residual(sys: System, theta, q, qd, eta, ctx: Context, forces):
-    """q'' -> residual of A1-A8 at this state, eta'' taken exactly along the trajectory."""
+    """The residual of A1-A8 at this state, as a function of q''.
+
+    eta'' is taken exactly along the trajectory (a jvp of the schedule's eta').
+
+    Args:
+        sys: the `System`.
+        theta: true anomaly [rad].
+        q: coordinates (8,).
+        qd: their rates (8,).
+        eta: ln(L / L_initial).
+        ctx: the `Context` at this state.
+        forces: the generalized forces (8,), nondimensional.
+
+    Returns:
+        A function q'' (8,) -> residual (8,).
+    """
     p = sys.params
 
     def eta_pp(qdd):

@@ -10,15 +10,30 @@ import jax
 
 
 def is_concrete(x) -> bool:
-    """True unless `x` is a tracer (inside jit/vmap/grad, where values are unknown)."""
+    """Whether `x` has a value now.
+
+    Args:
+        x: any value.
+
+    Returns:
+        True unless `x` is a tracer (inside jit/vmap/grad, where values are unknown).
+    """
     return not isinstance(x, jax.core.Tracer)
 
 
 def validate_tree(tree) -> None:
-    """Run every `__check_init__` in a pytree of modules (e.g. (params, scenario)); raises
-    `ValueError` naming the field.  `eqx.tree_at` and `dataclasses.replace` of a leaf
-    skip these checks, so the public entry points call this on what they are given.
-    Works on batches too (any invalid member raises); traced values are skipped."""
+    """Run every `__check_init__` in a pytree of modules.
+
+    `eqx.tree_at` and `dataclasses.replace` of a leaf skip these checks, so the public
+    entry points call this on what they are given.  Works on batches too (any invalid
+    member raises); traced values are skipped.
+
+    Args:
+        tree: modules, nested in modules, tuples and lists (e.g. (params, scenario)).
+
+    Raises:
+        ValueError: a check fails, naming the field (what the modules' checks raise).
+    """
 
     def visit(obj):
         if isinstance(obj, eqx.Module):

@@ -54,9 +54,16 @@ BLOCK_IN = (ALPHA, B1, B2, C1, C2)
 
 
 class ConstantRate(AbstractSchedule):
-    """Schedule with a constant eta' (any sign; 0 = fixed length).  Unlike
-    `schedules.Exponential` it admits eta' = 0, so one pytree structure serves both the
-    fixed-length equilibria and frozen-retrieval linearizations."""
+    """Schedule with a constant eta' (any sign; 0 = fixed length).
+
+    Unlike `schedules.Exponential` it admits eta' = 0, so one pytree structure serves both
+    the fixed-length equilibria and frozen-retrieval linearizations.  Its nominal span is
+    one orbit (2 pi rad).
+
+    Attributes:
+        eta_p: the constant eta' (nondimensional, per radian of theta).
+        tunable_fields: ("eta_p",).
+    """
 
     eta_p: float = 0.0
     tunable_fields: ClassVar[tuple[str, ...]] = ("eta_p",)
@@ -69,19 +76,36 @@ class ConstantRate(AbstractSchedule):
 
 
 def zero_gains() -> Gains:
-    """All thrust gains zero (K_c = 0, L_T = 0): the uncontrolled system."""
+    """All thrust gains zero (K_c = 0, L_T = 0): the uncontrolled system.
+
+    Returns:
+        The zero `Gains`.
+    """
     z = Gain()
     return Gains(z, z, z, z, z, z, z, K_c=0.0, L_T=0.0)
 
 
 def uncontrolled() -> Control:
-    """A `Control` whose thrusters never fire (L_on = 0 m) and whose gains are zero."""
+    """A `Control` whose thrusters never fire (L_on = 0 m) and whose gains are zero.
+
+    Returns:
+        The `Control`.
+    """
     return Control(gains=zero_gains(), L_on=0.0)
 
 
 def circular_groups(params: Params, L) -> NDGroups:
-    """nu, omega_c^2, Omega^2 at length L [m] on a circular orbit (thetadot = omega, F = 0,
-    G = 1): the groups of the fixed-length analysis."""
+    """The groups of the fixed-length analysis: nu, omega_c^2, Omega^2 on a circular orbit.
+
+    Circular: thetadot = omega, F = 0, G = 1.
+
+    Args:
+        params: the `Params`.
+        L: unstretched length [m].
+
+    Returns:
+        The `NDGroups`.
+    """
     return nd_groups(params, jnp.asarray(L, dtype=float), jnp.asarray(params.orbit_rate))
 
 
@@ -94,6 +118,12 @@ def equilibrium_from_groups(nd: NDGroups) -> tuple:
                                                           = (3/omega_c^2)(1 + nu/2).
     The centrifugal-plus-tidal bracket {(1+alpha')^2 c^2 gamma + gamma'^2 + (3 c^2 alpha
     c^2 gamma - 1) G} equals 3 there.
+
+    Args:
+        nd: the `NDGroups`.
+
+    Returns:
+        (C1, C2).
     """
     c2 = -0.5 / nd.Omega2
     c1 = 3.0 * (1.0 + nd.nu / 3.0) / nd.omega_c2 - c2
@@ -101,7 +131,15 @@ def equilibrium_from_groups(nd: NDGroups) -> tuple:
 
 
 def nominal_state(c1=0.0, c2=0.0):
-    """q at the nominal attitude alpha = pi, gamma = 0, no transverse displacement."""
+    """q at the nominal attitude alpha = pi, gamma = 0, no transverse displacement.
+
+    Args:
+        c1: C1 of the state.
+        c2: C2 of the state.
+
+    Returns:
+        q (8,).
+    """
     z = jnp.zeros(())
     c1 = jnp.asarray(c1, dtype=float)
     c2 = jnp.asarray(c2, dtype=float)
@@ -109,16 +147,22 @@ def nominal_state(c1=0.0, c2=0.0):
 
 
 def equilibrium(params: Params, L) -> dict:
-    """Fixed-length equilibrium at unstretched length L [m] (circular orbit, no drag).
+    """Fixed-length equilibrium at an unstretched length (circular orbit, no drag).
 
-    Returns a dict with
-        C1, C2: the closed form of `equilibrium_from_groups` (A7/A8),
-        q: the equilibrium q (8,) (alpha = pi),
-        strain_shuttle, strain_subsatellite: eps(0) = C1, eps(1) = C1 + 3 C2
-            (`model.end_strains` at zero transverse amplitude); eps(1) = 3/omega_c^2,
-            i.e. 3 m_s L omega^2 / EA (the paper's C_1s),
-        tension_shuttle, tension_subsatellite [N]: EA eps(0), EA eps(1),
-        nu, omega_c, Omega, omega_1 = pi Omega sqrt(C1) (the "definitions" under Eq. 11).
+    Args:
+        params: the `Params`.
+        L: unstretched length [m].
+
+    Returns:
+        A dict with
+            C1, C2: the closed form of `equilibrium_from_groups` (A7/A8),
+            q: the equilibrium q (8,) (alpha = pi),
+            strain_shuttle, strain_subsatellite: eps(0) = C1, eps(1) = C1 + 3 C2
+                (`model.end_strains` at zero transverse amplitude); eps(1) = 3/omega_c^2,
+                i.e. 3 m_s L omega^2 / EA (the paper's C_1s),
+            tension_shuttle, tension_subsatellite [N]: EA eps(0), EA eps(1),
+            nu, omega_c, Omega, omega_1 = pi Omega sqrt(C1) (the "definitions" under
+                Eq. 11).
     """
     nd = circular_groups(params, L)
     c1, c2 = equilibrium_from_groups(nd)
@@ -161,6 +205,20 @@ class Linearization(NamedTuple):
 
     The q''-rows of A are the Jacobian of `model.vector_field` at the reference (the
     Jacobians are taken at q'' = qdd_ref, so this holds away from equilibrium too).
+
+    Attributes:
+        M: (8, 8) d residual / d q''.
+        C: (8, 8) d residual / d q'.
+        K: (8, 8) d residual / d q.
+        B: (8, 3) -d residual / d u (columns T~_alpha, T~_gamma, T~_c).
+        f: (8,) constant right-hand side (= M qdd_ref).
+        A: (16, 16) first-order matrix.
+        G: (16, 3) first-order input matrix.
+        g: (16,) first-order constant term.
+        q_ref: (8,) reference coordinates.
+        qd_ref: (8,) reference rates.
+        qdd_ref: (8,) exact q'' at the reference.
+        u_ref: (3,) feedback thrusts at the reference (0 without gains).
     """
 
     M: jax.Array  # (8, 8) d residual / d q''
@@ -191,12 +249,18 @@ def linearize(
 ) -> Linearization:
     """Linearize the full model A1-A8 by `jax.jacfwd` of `model.residual`.
 
+    No aerodynamic forces (P = 0): the drag is negligible (notes sec. 4).  The core is
+    jitted (one compilation per options / gains structure).
+
     Args:
-        params, L: physical parameters and unstretched length [m]; the groups are those
-            of a circular orbit (`circular_groups`) unless `nd` is given.
-        eta_p, eta_pp: eta', eta'' (frozen; 0 for a fixed length).
-        q_ref, qd_ref: reference state (default: the fixed-length equilibrium of the
-            groups, `equilibrium_from_groups`, at alpha = pi; zero rates).
+        params: physical parameters; the groups are those of a circular orbit
+            (`circular_groups`) unless `nd` is given.
+        L: unstretched length [m].
+        eta_p: eta' (frozen; 0 for a fixed length).
+        eta_pp: eta'' (frozen; 0 for a fixed length).
+        q_ref: reference coordinates (default: the fixed-length equilibrium of the
+            groups, `equilibrium_from_groups`, at alpha = pi).
+        qd_ref: reference rates (default zero).
         nd: `NDGroups` to use instead of those of (params, L); e.g. nu = 0 for the
             nu -> 0 limit of Eqs. (11)-(14) (A1-A8 are polynomial in nu and A8 is already
             divided by nu, so nu = 0 is admissible with Omega^2 chosen independently).
@@ -204,8 +268,9 @@ def linearize(
         gains: if given, the thrust laws (13), (15), (16) (`control.nondimensional_thrusts`,
             unsaturated, with the Eq. 16 floor if L < L_T) are closed around the model, so
             M, C, K are closed-loop.  Requires eta' != 0 for gains with a 1/(-eta') part.
-    No aerodynamic forces (P = 0): the drag is negligible (notes sec. 4).  The core is
-    jitted (one compilation per options / gains structure).
+
+    Returns:
+        The `Linearization`.
     """
     opt = options or ModelOptions()
     if nd is None:
@@ -257,25 +322,52 @@ def _linearize(nd, q_ref, qd_ref, eta_p, eta_pp, L, opt, gains):
 
 
 def absolute_forcing(lin: Linearization, q_datum=None):
-    """Constant right-hand side with q measured from a datum instead of from q_ref:
+    """Constant right-hand side with q measured from a datum instead of from q_ref.
+
     M q'' + C q' + K (q - q_datum) = f_abs + B (u - u_ref), f_abs = f + K (q_ref - q_datum)
     + C qd_ref.  With the default datum (alpha = pi, everything else 0) this is the form
     of Eqs. (11a-c): e.g. f_abs = -(2, 4k, 0) eta' on (alpha, B1, B2) and
-    3 - (eta'' + eta'^2) on C1 for nu -> 0."""
+    3 - (eta'' + eta'^2) on C1 for nu -> 0.
+
+    Args:
+        lin: the `Linearization`.
+        q_datum: the datum q (8,) (default `nominal_state()`).
+
+    Returns:
+        f_abs (8,).
+    """
     q_datum = nominal_state() if q_datum is None else jnp.asarray(q_datum, dtype=float)
     return lin.f + lin.K @ (lin.q_ref - q_datum) + lin.C @ lin.qd_ref
 
 
 def fixed_length_system(params: Params, options: ModelOptions | None = None) -> System:
-    """`System` for `vector_field` at fixed length L_initial, thrusters off."""
+    """`System` for `vector_field` at fixed length L_initial, thrusters off.
+
+    Args:
+        params: the `Params`.
+        options: `ModelOptions` (default: the corrected model).
+
+    Returns:
+        The `System` (uncontrolled, `ConstantRate(0.0)`).
+    """
     return System(params, uncontrolled(), ConstantRate(0.0), options or ModelOptions())
 
 
 def linearize_vector_field(sys: System, y, theta=0.0):
-    """(d f / d y (21x21), f) of the full vector field `model.vector_field` (with control,
-    drag and schedule as configured in `sys`) by `jax.jacfwd`, at (theta, y).  Runs
-    eagerly (compiling the nested forward-mode program costs ~20 s; wrap in `jax.jit` for
-    repeated calls)."""
+    """The Jacobian of the full vector field `model.vector_field` by `jax.jacfwd`.
+
+    With control, drag and schedule as configured in `sys`.  Runs eagerly (compiling the
+    nested forward-mode program is slow, see docs/performance.md on compile times; wrap
+    in `jax.jit` for repeated calls).
+
+    Args:
+        sys: the `System`.
+        y: the state (21,).
+        theta: true anomaly [rad].
+
+    Returns:
+        (d f / d y (21x21), f (21,)).
+    """
 
     def f(yy):
         v = vector_field(theta, yy, sys)
@@ -296,8 +388,15 @@ _MODE_GROUPS = {  # block, coordinate set, names in increasing frequency
 
 
 def block_eigen(lin: Linearization, block) -> tuple:
-    """Eigenvalues and q-part eigenvectors of the first-order system restricted to `block`
-    (coordinate indices).  Returns (eigenvalues (2n,), vectors (n, 2n)) as numpy arrays."""
+    """Eigenvalues and q-part eigenvectors of the first-order system restricted to a block.
+
+    Args:
+        lin: the `Linearization`.
+        block: coordinate indices of the block (n of them).
+
+    Returns:
+        (eigenvalues (2n,), vectors (n, 2n)) as numpy arrays.
+    """
     idx = np.asarray(block)
     n = len(idx)
     A = np.asarray(lin.A)
@@ -311,12 +410,23 @@ def mode_table(lin: Linearization, coupling_tol: float = 1e-9) -> dict:
     """Frequencies of the eight modes of a linearization at the nominal attitude.
 
     The out-of-plane block (gamma, A1, A2) and the in-plane block (alpha, B1, B2, C1, C2)
-    decouple exactly at alpha = pi, gamma = 0 (checked: raises `ValueError` otherwise),
-    so each block is solved separately (A1 ~ B1 are nearly degenerate).  In a block each
-    eigenpair (Im lambda > 0) is assigned to the group of its dominant eigenvector
-    coordinate (all coordinates are displacements per unit L, so they compare directly);
-    within a group the modes are ordered by frequency.  Returns name -> eigenvalue
-    (complex; frequency = Im, growth rate = Re, per radian of theta).
+    decouple exactly at alpha = pi, gamma = 0, so each block is solved separately (A1 ~ B1
+    are nearly degenerate).  In a block each eigenpair (Im lambda > 0) is assigned to the
+    group of its dominant eigenvector coordinate (all coordinates are displacements per
+    unit L, so they compare directly); within a group the modes are ordered by frequency.
+
+    Args:
+        lin: the `Linearization`.
+        coupling_tol: the largest cross-block entry of A, relative to max |A|, taken as
+            decoupled.
+
+    Returns:
+        name -> eigenvalue (complex; frequency = Im, growth rate = Re, per radian of
+        theta).
+
+    Raises:
+        ValueError: the blocks are coupled beyond `coupling_tol`, or a group does not get
+            the number of modes it should.
     """
     A = np.asarray(lin.A)
     out_i = np.concatenate([np.asarray(BLOCK_OUT), np.asarray(BLOCK_OUT) + 8])
@@ -342,23 +452,46 @@ def mode_table(lin: Linearization, coupling_tol: float = 1e-9) -> dict:
 
 
 def natural_frequencies(params: Params, L, options: ModelOptions | None = None) -> dict:
-    """Natural frequencies [per radian of theta = units of the orbital rate] of the
-    fixed-length model linearized at its equilibrium (`equilibrium`; eta' = 0, e = 0).
+    """Natural frequencies of the fixed-length model linearized at its equilibrium.
+
+    In units per radian of theta (= units of the orbital rate), at `equilibrium` with
+    eta' = 0, e = 0.
 
     Keys: pitch (~ sqrt 3), roll (~ 2), inplane_1/2 (B, z axis; ~ pi Omega sqrt C1 and
     ~ twice that), outofplane_1/2 (A, x axis = orbit normal; same), longitudinal_1
     (~ omega_c / sqrt(1 + nu/3)) and longitudinal_2 (the stiff C2 mode, ~ sqrt(10.5) Omega
     as nu -> 0).  The eigenvalues of the undamped fixed-length system are purely
     imaginary; the frequency is |Im lambda|.  See `mode_table`.
+
+    Args:
+        params: the `Params`.
+        L: unstretched length [m].
+        options: `ModelOptions` (default: the corrected model).
+
+    Returns:
+        name -> frequency (float) for the keys above.
+
+    Raises:
+        ValueError: from `mode_table`.
     """
     lin = linearize(params, L, options=options)
     return {k: float(v.imag) for k, v in mode_table(lin).items()}
 
 
 def longitudinal_pencil(nu, omega_c, Omega) -> np.ndarray:
-    """The two frequencies of the A7/A8 pair alone (notes sec. 4):
+    """The two frequencies of the A7/A8 pair alone (notes sec. 4).
+
     M = [[1 + nu/3, 1 + nu/5], [2/15, 2/35]], K = [[omega_c^2, omega_c^2], [0, -4/5 Omega^2]],
-    det(K - w^2 M) = 0.  Sorted ascending."""
+    det(K - w^2 M) = 0.
+
+    Args:
+        nu: the mass ratio.
+        omega_c: the longitudinal frequency omega_c.
+        Omega: the tether frequency Omega.
+
+    Returns:
+        The two frequencies w, sorted ascending (numpy (2,)).
+    """
     Mm = np.array([[1 + nu / 3, 1 + nu / 5], [2 / 15, 2 / 35]], float)
     Kk = np.array([[omega_c**2, omega_c**2], [0.0, -0.8 * Omega**2]], float)
     w2 = np.linalg.eigvals(np.linalg.solve(Mm, Kk))
@@ -380,6 +513,17 @@ def paper_matrices(eta_p, omega_1, omega_c, eta_pp=0.0, coupling_83_times_eta=Tr
            K~_b = diag(3, w1^2, 4 w1^2), b~_b = (1, -k, k/2), f~_b = -(2, 2k, k) eta'
     The A1'<->A2' (B1'<->B2') coupling is +-(8/3) eta' (corrected, notes sec. 1) or the
     printed constant +-8/3 when `coupling_83_times_eta` is False.
+
+    Args:
+        eta_p: eta'.
+        omega_1: omega_1 = pi Omega sqrt(C1).
+        omega_c: the longitudinal frequency omega_c.
+        eta_pp: eta''.
+        coupling_83_times_eta: the corrected (True) or printed (False) coupling.
+
+    Returns:
+        A dict keyed "11a", "11b", "11c", "12", "14", each a dict of "M", "C", "K", "b"
+        and, where present, "f".
     """
     k = K_CONST
     e = float(eta_p)
@@ -442,15 +586,25 @@ def closed_loop(
     Only the last is an exact stability boundary (a scalar oscillator).  The others are
     first-order (diagonal-damping) conditions: the off-diagonal damping of the coupled
     3x3 systems (the skew +-(8/3) eta' and the rank-one feedback b~ g^T) moves the true
-    boundary by O((eta' K / omega_1)^2) -- < 0.1 % at omega_1 = 175, eta' = -0.36, but
-    e.g. K_A2: 13.33 -> 16.61 at omega_1 = 9.57 (100 km).  `eigenvalues` / `max_real`
-    give the true answer for these matrices.
+    boundary by O((eta' K / omega_1)^2): small at short lengths, large at 100 km (the
+    shifted crossings are in docs/model.md, "the paper's gain conditions are first-order",
+    and pinned by tests/test_linear.py).  `eigenvalues` / `max_real` give the true answer
+    for these matrices.
 
-    Returns a dict with
-        out_of_plane, in_plane: {"C", "K", "b", "A" (6x6 first order), "eigenvalues",
-            "max_real"} (in_plane also "f", the constant forcing),
-        longitudinal: {"A" (2x2), "eigenvalues", "max_real", "damping"},
-        gains: the evaluated gains, conditions: {name: bool}, stable: all conditions.
+    Args:
+        gains: the `Gains`.
+        eta_p: eta'.
+        omega_1: omega_1 = pi Omega sqrt(C1).
+        omega_c: the longitudinal frequency omega_c.
+        nu: the mass ratio at which the gains are evaluated.
+        coupling_83_times_eta: the corrected (True) or printed (False) coupling.
+
+    Returns:
+        A dict with
+            out_of_plane, in_plane: {"C", "K", "b", "A" (6x6 first order), "eigenvalues",
+                "max_real"} (in_plane also "f", the constant forcing),
+            longitudinal: {"A" (2x2), "eigenvalues", "max_real", "damping"},
+            gains: the evaluated gains, conditions: {name: bool}, stable: all conditions.
     """
     k = K_CONST
     e = float(eta_p)
@@ -519,6 +673,17 @@ def quasi_steady_state(params: Params, L, eta_p, *, eta_pp=0.0, options=None, it
     B offsets forced by 4k eta' (A5), and C1, C2 from A7/A8.  Newton iteration (fixed
     count, traceable: jit/vmap over L are fine) from the fixed-length equilibrium with
     alpha - pi = -2 eta'/3.
+
+    Args:
+        params: the `Params`.
+        L: frozen unstretched length [m].
+        eta_p: frozen eta'.
+        eta_pp: frozen eta''.
+        options: `ModelOptions` (default: the corrected model).
+        iterations: the number of Newton steps.
+
+    Returns:
+        q (8,).
     """
     opt = options or ModelOptions()
     nd = circular_groups(params, L)

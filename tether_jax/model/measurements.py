@@ -79,25 +79,46 @@ def end_slopes(x1, x2):
 
     phi_i = sqrt2 sin(i pi y / L) (Eq. 2a), so s0 = sqrt2 pi (x1 + 2 x2) and
     sL = sqrt2 pi (-x1 + 2 x2).  (x1, x2) = (A1, A2) gives u_,y; (B1, B2) gives w_,y.
+
+    Args:
+        x1: first mode amplitude (A1 or B1), per unit L.
+        x2: second mode amplitude (A2 or B2), per unit L.
+
+    Returns:
+        (s0, sL), nondimensional slopes.
     """
     return _S2PI * (x1 + 2.0 * x2), _S2PI * (-x1 + 2.0 * x2)
 
 
 def bowing_angles(x1, x2):
-    """(delta_near, delta_far) [rad] from Eq. 19: tan d_near = s0, tan(pi - d_far) = sL.
+    """The bowing angles of Eq. 19: tan d_near = s0, tan(pi - d_far) = sL.
 
     Principal branch, |delta| < pi/2: delta_far = arctan(-sL) = arctan(sqrt2 pi (x1 - 2 x2)).
     A symmetric bow (x1 > 0, x2 = 0) gives two positive, equal angles.
+
+    Args:
+        x1: first mode amplitude (A1 or B1), per unit L.
+        x2: second mode amplitude (A2 or B2), per unit L.
+
+    Returns:
+        (delta_near, delta_far) [rad].
     """
     s0, sL = end_slopes(x1, x2)
     return jnp.arctan(s0), jnp.arctan(-sL)
 
 
 def amplitudes_from_angles(d_near, d_far):
-    """Exact inverse of `bowing_angles`: (x1, x2) from (delta_near, delta_far) [rad].
+    """Exact inverse of `bowing_angles`.
 
     x1 = (tan d_near + tan d_far) / (2 sqrt2 pi), x2 = (tan d_near - tan d_far) / (4 sqrt2 pi);
     Eq. 20a,b is its small-angle form (`amplitudes_small_angle`).
+
+    Args:
+        d_near: delta_near [rad].
+        d_far: delta_far [rad].
+
+    Returns:
+        (x1, x2), per unit L.
     """
     t0, t1 = jnp.tan(d_near), jnp.tan(d_far)
     return (t0 + t1) / (2.0 * _S2PI), (t0 - t1) / (4.0 * _S2PI)
@@ -107,7 +128,15 @@ def amplitudes_small_angle(d_near, d_far):
     """Eq. 20a,b as printed: x1 = (d1 + d2)/(2 sqrt2 pi), x2 = (d1 - d2)/(4 sqrt2 pi).
 
     Differs from the exact inverse by (tan d - d) terms, i.e. O(d^3) absolute (O(d^2)
-    relative)."""
+    relative).
+
+    Args:
+        d_near: delta_near (d1) [rad].
+        d_far: delta_far (d2) [rad].
+
+    Returns:
+        (x1, x2), per unit L.
+    """
     return (d_near + d_far) / (2.0 * _S2PI), (d_near - d_far) / (4.0 * _S2PI)
 
 
@@ -118,9 +147,11 @@ def sensor_values(q, qd, L, eta_p):
     """Noise-free sensor readings (N_CHANNELS,) for state (q, q') at length L (Eqs. 19, 4).
 
     Args:
-        q, qd: q = (alpha, gamma, A1, A2, B1, B2, C1, C2) and q' = dq/dtheta (8,).
+        q: q = (alpha, gamma, A1, A2, B1, B2, C1, C2) (8,).
+        qd: q' = dq/dtheta (8,).
         L: unstretched tether length [m].
         eta_p: eta' = L'/L (d/dtheta), needed for the range rate.
+
     Returns:
         (14,) array in the layout of the module docstring (rad, m, rad/rad, m/rad).
     """
@@ -172,6 +203,9 @@ def estimate(sensors, L, eta_p):
         sensors: (14,) readings in the module's channel layout (SI; rates per rad of theta).
         L: unstretched tether length [m] (known from the reel).
         eta_p: eta' = L'/L (known from the reel).
+
+    Returns:
+        (q_hat, qd_hat), each (8,).
     """
     s = jnp.asarray(sensors)
     a1, a2 = amplitudes_from_angles(s[D1], s[D2])
@@ -215,6 +249,24 @@ class SensorNoise(eqx.Module):
     the seed (a Python/JAX int or a jax PRNG key) is consumed at construction into the
     array leaves `omega` and `phase`, so the same seed gives the same noise and a module
     can be built under jit/vmap (e.g. a batch of seeds via `eqx.filter_vmap`).
+
+    Args:
+        std: noise standard deviation per channel (scalar or (N_CHANNELS,)).
+        bias: bias per channel (scalar or (N_CHANNELS,)).
+        seed: a Python/JAX int or a jax PRNG key.
+        bandwidth: upper band edge [rad per rad of theta].
+        n_modes: M, the number of frequencies per channel.
+        low_fraction: the lower band edge as a fraction of `bandwidth`, in [0, 1).
+
+    Attributes:
+        std: (N_CHANNELS,) standard deviations.
+        bias: (N_CHANNELS,) biases.
+        omega: (N_CHANNELS, M) angular frequencies [rad per rad of theta].
+        phase: (N_CHANNELS, M) phases [rad].
+        bandwidth: upper band edge [rad per rad of theta].
+
+    Raises:
+        ValueError: n_modes < 1, or low_fraction outside [0, 1).
     """
 
     std: jax.Array  # (N_CHANNELS,)
@@ -253,6 +305,7 @@ class SensorNoise(eqx.Module):
 
     @property
     def n_modes(self) -> int:
+        """M, the number of frequencies per channel."""
         return self.omega.shape[-1]
 
     def __call__(self, theta):
@@ -260,7 +313,14 @@ class SensorNoise(eqx.Module):
         return self.noise(theta)
 
     def noise(self, theta):
-        """Noise vector (N_CHANNELS,) at true anomaly theta [rad], bias included."""
+        """The noise at a true anomaly, bias included.
+
+        Args:
+            theta: true anomaly [rad].
+
+        Returns:
+            Noise vector (N_CHANNELS,) in each channel's unit.
+        """
         waves = jnp.sum(jnp.cos(self.omega * theta + self.phase), axis=-1)
         return self.bias + self.std * math.sqrt(2.0 / self.n_modes) * waves
 
@@ -277,9 +337,19 @@ def _is_key(seed) -> bool:
 def measured_state(q, qd, L, eta_p, theta, noise: SensorNoise | None = None):
     """What the controller sees: estimate(sensor_values(q, q', L, eta') + noise(theta)).
 
-    Returns (q_hat, qd_hat), each (8,), with C1 + C2 in the C1 slot (see `estimate`).
     noise = None gives the noise-free estimate, which equals (q, q') with C1 <- C1 + C2,
     C2 <- 0 (exactly, up to rounding).
+
+    Args:
+        q: coordinates (8,).
+        qd: their rates q' (8,).
+        L: unstretched tether length [m].
+        eta_p: eta'.
+        theta: true anomaly [rad] (where the noise is evaluated).
+        noise: the `SensorNoise`, or None.
+
+    Returns:
+        (q_hat, qd_hat), each (8,), with C1 + C2 in the C1 slot (see `estimate`).
     """
     s = sensor_values(q, qd, L, eta_p)
     if noise is not None:

@@ -25,9 +25,20 @@ FIG2_Q0 = (math.pi + 15 * DEG, 1 * DEG, 0.5e-4, -0.5e-4, 0.5e-4, -0.5e-4, 0.47e-
 class Scenario(eqx.Module):
     """A retrieval to simulate: initial state, length schedule, thruster control, options.
 
-    q0 holds (alpha, gamma, A1, A2, B1, B2, C1, C2) with angles in rad; qd0 their
-    theta-derivatives [rad/rad or 1/rad].  Physical parameters are passed separately
-    to `simulate` (`Params`)."""
+    Physical parameters are passed separately to `simulate` (`Params`).
+
+    Attributes:
+        name: the scenario's name (static).
+        q0: (8,) initial (alpha, gamma, A1, A2, B1, B2, C1, C2), angles in rad [rad and -].
+        qd0: (8,) their theta-derivatives [rad/rad or 1/rad].
+        schedule: the length schedule (`AbstractSchedule`).
+        control: the thruster `Control`.
+        options: the `ModelOptions` (default: the corrected model).
+
+    Raises:
+        ValueError: a concrete q0 or qd0 does not have 8 entries in its last axis, or is
+            not finite.
+    """
 
     name: str = eqx.field(static=True)
     q0: jax.Array  # (8,) [rad and -]
@@ -48,7 +59,15 @@ class Scenario(eqx.Module):
 
 
 def fig2(options: ModelOptions | None = None, c_tilde: float = -0.36) -> Scenario:
-    """Fig. 2: thrusters alone (Eqs. 13, 15, 16) from the start, exponential retrieval."""
+    """Fig. 2: thrusters alone (Eqs. 13, 15, 16) from the start, exponential retrieval.
+
+    Args:
+        options: `ModelOptions` (default: the corrected model).
+        c_tilde: c~ of the exponential schedule (eta' = c~).
+
+    Returns:
+        The `Scenario` "fig2".
+    """
     return Scenario(
         name="fig2",
         q0=jnp.asarray(FIG2_Q0),
@@ -83,10 +102,21 @@ def _mixed(name, gains, options, c_tilde, L1, L2):
 def fig3(
     options: ModelOptions | None = None, c_tilde: float = -0.36, L1: float = 20e3, L2: float = 10e3
 ) -> Scenario:
-    """Fig. 3: mixed strategy, Eq. 17 above L1 = 20 km, then thrusters with Eq. 18
-    (no transverse-vibration feedback).  The paper stops "when L is about 6 km, C1
-    becomes zero": by default this scenario uses that criterion (slack_criterion="c1");
-    docs/reproduction.md also reports the end-strain criterion."""
+    """Fig. 3: mixed strategy, Eq. 17 above L1, then thrusters with Eq. 18.
+
+    No transverse-vibration feedback.  The paper stops "when L is about 6 km, C1 becomes
+    zero": by default this scenario uses that criterion (slack_criterion="c1");
+    docs/reproduction.md also reports the end-strain criterion.
+
+    Args:
+        options: `ModelOptions` (default: the corrected model with slack_criterion="c1").
+        c_tilde: c~ of the Eq. 17 law.
+        L1: length [m] below which the thrusters fire (and Eq. 17 stops).
+        L2: length [m] below which the retrieval is uniform.
+
+    Returns:
+        The `Scenario` "fig3".
+    """
     options = options or ModelOptions(slack_criterion="c1")
     return _mixed("fig3", eq18_gains(), options, c_tilde, L1, L2)
 
@@ -94,15 +124,35 @@ def fig3(
 def fig4(
     options: ModelOptions | None = None, c_tilde: float = -0.36, L1: float = 20e3, L2: float = 10e3
 ) -> Scenario:
-    """Fig. 4: mixed strategy with Eqs. 13/15/16 below L1 (transverse feedback),
-    uniform retrieval below L2 = 10 km."""
+    """Fig. 4: mixed strategy with Eqs. 13/15/16 below L1 (transverse feedback).
+
+    Eq. 17 above L1, uniform retrieval below L2.
+
+    Args:
+        options: `ModelOptions` (default: the corrected model).
+        c_tilde: c~ of the Eq. 17 law.
+        L1: length [m] below which the thrusters fire (and Eq. 17 stops).
+        L2: length [m] below which the retrieval is uniform.
+
+    Returns:
+        The `Scenario` "fig4".
+    """
     return _mixed("fig4", fig4_gains(), options, c_tilde, L1, L2)
 
 
 def fig2_eq18(options: ModelOptions | None = None, c_tilde: float = -0.36) -> Scenario:
-    """Thrusters alone with Eq. 18 from the start (paper, after Fig. 3: 'the rotations
-    will be stable ... no vibration measurement is then needed'); Fig. 2's initial state
-    and exponential retrieval."""
+    """Thrusters alone with Eq. 18 from the start.
+
+    The paper, after Fig. 3: 'the rotations will be stable ... no vibration measurement is
+    then needed'.  Fig. 2's initial state and exponential retrieval.
+
+    Args:
+        options: `ModelOptions` (default: the corrected model).
+        c_tilde: c~ of the exponential schedule.
+
+    Returns:
+        The `Scenario` "fig2-eq18".
+    """
     sc = fig2(options, c_tilde)
     return Scenario(
         name="fig2-eq18",
@@ -118,7 +168,18 @@ SCENARIOS = {"fig2": fig2, "fig3": fig3, "fig4": fig4, "fig2-eq18": fig2_eq18}
 
 
 def get_scenario(name: str, **kwargs) -> Scenario:
-    """Scenario preset by name; `ValueError` listing the known names otherwise."""
+    """A scenario preset by name.
+
+    Args:
+        name: one of `SCENARIOS` ("fig2", "fig3", "fig4", "fig2-eq18").
+        **kwargs: passed to the preset's factory (options, c_tilde, L1, L2).
+
+    Returns:
+        The `Scenario`.
+
+    Raises:
+        ValueError: an unknown name (listing the known names).
+    """
     try:
         factory = SCENARIOS[name]
     except KeyError:

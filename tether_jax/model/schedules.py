@@ -26,10 +26,12 @@ from ._validate import is_concrete
 
 
 class AbstractSchedule(eqx.Module):
-    """A length law.  Subclasses are final `eqx.Module`s whose array fields are the law's
-    parameters (SI, or per radian of orbit).
+    """A length law.
 
-    Class attributes:
+    Subclasses are final `eqx.Module`s whose array fields are the law's parameters (SI,
+    or per radian of orbit).
+
+    Attributes:
         tunable_fields: paths of the fields (relative to the schedule, e.g. "c_tilde" or
             "law.K_B1") that gradient tuning may move (`tether_jax.tuning.tunables(...,
             schedule=True)`); a user's own schedule declares its own.
@@ -39,12 +41,31 @@ class AbstractSchedule(eqx.Module):
 
     @abc.abstractmethod
     def eta_prime(self, p: Params, theta, q, qd, eta):
-        """eta' = d ln(L / L_i) / d theta [1/rad] at this state (< 0 while reeling in)."""
+        """eta' = d ln(L / L_i) / d theta at this state.
+
+        Args:
+            p: the `Params`.
+            theta: true anomaly [rad].
+            q: coordinates (8,).
+            qd: their rates q' (8,).
+            eta: ln(L / L_i).
+
+        Returns:
+            eta' [1/rad] (< 0 while reeling in).
+        """
 
     @abc.abstractmethod
     def nominal_theta(self, p: Params):
-        """An estimate of the retrieval angle [rad] of the undisturbed retrieval (the
-        solve integrates to `SolverConfig.t1_factor` times it)."""
+        """An estimate of the retrieval angle of the undisturbed retrieval.
+
+        The solve integrates to `SolverConfig.t1_factor` times it.
+
+        Args:
+            p: the `Params`.
+
+        Returns:
+            The angle [rad].
+        """
 
 
 def _check_negative(name, v):
@@ -53,7 +74,15 @@ def _check_negative(name, v):
 
 
 class Exponential(AbstractSchedule):
-    """Exponential retrieval L' = c~ L, i.e. eta' = c~ (Fig. 2)."""
+    """Exponential retrieval L' = c~ L, i.e. eta' = c~ (Fig. 2).
+
+    Attributes:
+        c_tilde: c~ [1/rad], < 0.
+        tunable_fields: ("c_tilde",).
+
+    Raises:
+        ValueError: a concrete c_tilde that is not < 0.
+    """
 
     c_tilde: float = -0.36
     tunable_fields: ClassVar[tuple[str, ...]] = ("c_tilde",)
@@ -72,6 +101,14 @@ class Uniform(AbstractSchedule):
     """Constant reel-in speed L' = L'_ref (e = 0), i.e. eta'' + eta'^2 = 0.
 
     eta' = c~ L_ref / L: equals c~ at L = L_ref and grows in magnitude as L shrinks.
+
+    Attributes:
+        c_tilde: c~ [1/rad], < 0.
+        L_ref: the length [m] at which eta' = c~.
+        tunable_fields: ("c_tilde",).
+
+    Raises:
+        ValueError: a concrete c_tilde that is not < 0.
     """
 
     c_tilde: float = -0.36
@@ -90,12 +127,26 @@ class Uniform(AbstractSchedule):
 
 
 class LengthRateLaw(AbstractSchedule):
-    """Eq. 17: eta' = c~ {1 - Kb_alpha alpha' - Kb_gamma gamma'^2 - Kb_c (C1 - C1s)
-    - Kb_B1 [B1^2 - B1(0)^2]}, with Kb_c = kc_over_c * omega_c / (-c~) and
-    C1s = 3 m_s L thetadot^2 / EA = 3 / omega_c^2 (the subsatellite-end static strain).
+    """The length-rate law of Eq. 17.
 
-    Paper's gains: Kb_alpha = 1, Kb_gamma = 9, Kb_c = 1.8 omega_c/(-c~), Kb_B1 = 5e3/c~
-    (negative: the printed sign, see docs/model.md "Eq. 17")."""
+    eta' = c~ {1 - Kb_alpha alpha' - Kb_gamma gamma'^2 - Kb_c (C1 - C1s)
+    - Kb_B1 [B1^2 - B1(0)^2]}, with Kb_c = K_c_coeff * omega_c / (-c~) and
+    C1s = 3 m_s L thetadot^2 / EA = 3 / omega_c^2 (the subsatellite-end static strain).
+    The defaults are the paper's gains.
+
+    Attributes:
+        c_tilde: c~ [1/rad], < 0.
+        K_alpha: Kb_alpha (paper: 1).
+        K_gamma: Kb_gamma (paper: 9).
+        K_c_coeff: Kb_c = K_c_coeff * omega_c / (-c~) (paper: 1.8).
+        K_B1: Kb_B1 (paper: 5e3/c~, negative: the printed sign, see docs/model.md
+            "Eq. 17").
+        B1_initial: B1(0).
+        tunable_fields: c_tilde and the four gains.
+
+    Raises:
+        ValueError: a concrete c_tilde that is not < 0.
+    """
 
     c_tilde: float = -0.36
     K_alpha: float = 1.0
@@ -115,7 +166,18 @@ class LengthRateLaw(AbstractSchedule):
         _check_negative("LengthRateLaw.c_tilde", self.c_tilde)
 
     def modulation(self, p: Params, theta, q, qd, eta):
-        """The braces of Eq. 17 minus 1 (zero for unmodulated exponential retrieval)."""
+        """The braces of Eq. 17 minus 1 (zero for unmodulated exponential retrieval).
+
+        Args:
+            p: the `Params`.
+            theta: true anomaly [rad].
+            q: coordinates (8,).
+            qd: their rates q' (8,).
+            eta: ln(L / L_i).
+
+        Returns:
+            The modulation (nondimensional).
+        """
         L = p.L_initial * jnp.exp(eta)
         thetadot = orbit_at(p, theta).thetadot
         omega_c2 = p.EA / (p.m_s * L * thetadot**2)
@@ -136,14 +198,26 @@ class LengthRateLaw(AbstractSchedule):
 
 
 class Mixed(AbstractSchedule):
-    """The paper's mixed strategy: Eq. 17 for L > L1, unmodulated exponential for
-    L2 < L <= L1, uniform (constant L') for L <= L2.
+    """The paper's mixed strategy: Eq. 17, then exponential, then uniform retrieval.
 
-    Continuity of eta' ("care is taken", paper): at L1 the Eq.-17 modulation is ramped
-    out with a C^1 smoothstep over L1 < L < L1 + ramp_length, so eta' -> c~ exactly at
-    L1; at L2 the uniform law eta' = c~ L2 / L equals c~, so eta' is continuous there
-    (eta'' jumps from 0 to -c~^2, which is unavoidable).  All lengths [m] and gains are
-    array leaves."""
+    Eq. 17 for L > L1, unmodulated exponential for L2 < L <= L1, uniform (constant L')
+    for L <= L2.  Continuity of eta' ("care is taken", paper): at L1 the Eq.-17
+    modulation is ramped out with a C^1 smoothstep over L1 < L < L1 + ramp_length, so
+    eta' -> c~ exactly at L1; at L2 the uniform law eta' = c~ L2 / L equals c~, so eta' is
+    continuous there (eta'' jumps from 0 to -c~^2, which is unavoidable).  All lengths
+    [m] and gains are array leaves.
+
+    Attributes:
+        law: the `LengthRateLaw` of Eq. 17 (its c_tilde is used throughout).
+        L1: end of the Eq. 17 phase [m].
+        L2: start of the uniform phase [m].
+        ramp_length: the smoothstep's width above L1 [m].
+        tunable_fields: L1, L2 and the law's tunable fields.
+
+    Raises:
+        ValueError: with all of L1, L2, ramp_length concrete: L2 >= L1 or ramp_length
+            <= 0.
+    """
 
     law: LengthRateLaw = eqx.field(default_factory=LengthRateLaw)
     L1: float = 20e3
