@@ -14,7 +14,13 @@ TMP_PREFIX = ".tmp-"  # temporary files of `write_bytes_atomic` (and of the swee
 
 
 def fsync_dir(path: Path) -> None:
-    """Make a rename in the folder `path` durable (where the platform allows it)."""
+    """Make a rename in a folder durable (where the platform allows it).
+
+    Errors of opening or syncing the folder are ignored.
+
+    Args:
+        path: the folder.
+    """
     try:
         fd = os.open(path, os.O_RDONLY)
     except OSError:
@@ -28,8 +34,21 @@ def fsync_dir(path: Path) -> None:
 
 
 def write_bytes_atomic(path, data: bytes) -> Path:
-    """Write `data` to `path` atomically: a temporary file `.tmp-<name>.<pid>` beside it,
-    fsynced, renamed over `path`, and the folder fsynced."""
+    """Write bytes to a file atomically.
+
+    A temporary file `.tmp-<name>.<pid>` beside it, fsynced, renamed over `path`, and the
+    folder fsynced.
+
+    Args:
+        path: the file to write (its folder must exist).
+        data: the bytes.
+
+    Returns:
+        `path` as a `Path`.
+
+    Raises:
+        OSError: writing or renaming fails.
+    """
     path = Path(path)
     tmp = path.with_name(f"{TMP_PREFIX}{path.name}.{os.getpid()}")
     with open(tmp, "wb") as f:
@@ -42,16 +61,38 @@ def write_bytes_atomic(path, data: bytes) -> Path:
 
 
 def write_json(obj, path) -> Path:
-    """`obj` as indented JSON at `path` (folders created), atomically.  NaN and infinity
-    are written as JSON's NaN/Infinity tokens (Python's reading of them)."""
+    """Write an object as indented JSON, atomically (folders created).
+
+    NaN and infinity are written as JSON's NaN/Infinity tokens (Python's reading of them).
+
+    Args:
+        obj: a JSON-serializable object.
+        path: the file to write.
+
+    Returns:
+        `path` as a `Path`.
+
+    Raises:
+        TypeError: `obj` is not JSON-serializable.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     return write_bytes_atomic(path, (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode())
 
 
 def write_history_csv(history: dict, path, units: dict[str, str]) -> Path:
-    """The rows of the saved grid that the retrieval reached, one column per entry of
-    `units` (name -> unit, e.g. `tether_jax.solve.HISTORY_UNITS`), header `name [unit]`.
+    """Write the rows of the saved grid that the retrieval reached as CSV.
+
+    One column per entry of `units`, header `name [unit]`; rows where t is not finite are
+    dropped.
+
+    Args:
+        history: name -> array over the saved grid (with "t").
+        path: the file to write (folders created).
+        units: name -> unit, e.g. `tether_jax.solve.HISTORY_UNITS`.
+
+    Returns:
+        `path` as a `Path`.
 
     Raises:
         KeyError: a column of `units` that the history lacks (nothing is dropped silently).
@@ -70,6 +111,14 @@ def write_history_csv(history: dict, path, units: dict[str, str]) -> Path:
 
 
 def read_history_csv(path) -> dict:
+    """Read a CSV written by `write_history_csv`.
+
+    Args:
+        path: the CSV file.
+
+    Returns:
+        name -> column (numpy array); the `[unit]` part of each header is dropped.
+    """
     with open(path) as f:
         header = f.readline().strip().split(",")
     data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)

@@ -22,8 +22,16 @@ PANELS = (
 
 
 def figure_for_file(**kwargs) -> matplotlib.figure.Figure:
-    """A figure to draw and save (`fig.savefig(path)`), independent of the backend and of
-    pyplot: nothing to close, nothing shown.  `kwargs` go to `Figure` (figsize, layout)."""
+    """A figure to draw and save (`fig.savefig(path)`), independent of backend and pyplot.
+
+    Nothing to close, nothing shown.
+
+    Args:
+        **kwargs: passed to `matplotlib.figure.Figure` (figsize, layout).
+
+    Returns:
+        The `matplotlib.figure.Figure`.
+    """
     return matplotlib.figure.Figure(**kwargs)
 
 
@@ -37,11 +45,19 @@ FIGSIZE = (8.5, 13)
 
 
 def retrieval_figure(history, title: str = "", summary: dict | None = None):
-    """A pyplot figure with panels a-e (the paper's Figs. 2-4) from a `Result.history` (one
-    trajectory), for showing (e.g. inline in a notebook).
+    """A pyplot figure with panels a-e (the paper's Figs. 2-4), for showing.
 
-    The time axis is hours; angles in degrees; thrusts and tensions in N; L in km.
-    `summary` (a `summary_to_json` dict) adds the status, time and impulse to the title."""
+    E.g. inline in a notebook.  The time axis is hours; angles in degrees; thrusts and
+    tensions in N; L in km.
+
+    Args:
+        history: a `Result.history` (one trajectory).
+        title: the figure's title.
+        summary: a `summary_to_json` dict: adds the status, time and impulse to the title.
+
+    Returns:
+        The pyplot figure.
+    """
     import matplotlib.pyplot as plt
 
     fig = plt.figure(figsize=FIGSIZE, layout="constrained")
@@ -49,7 +65,17 @@ def retrieval_figure(history, title: str = "", summary: dict | None = None):
 
 
 def draw_retrieval(fig, history, title: str = "", summary: dict | None = None):
-    """Draw the five panels into the empty figure `fig`; returns it."""
+    """Draw the five panels into an empty figure.
+
+    Args:
+        fig: the empty figure.
+        history: a `Result.history` (one trajectory).
+        title: the figure's title.
+        summary: a `summary_to_json` dict, as in `retrieval_figure`.
+
+    Returns:
+        `fig`.
+    """
     h = _valid(history)
     t_h = h["t"] / 3600.0
     axes = fig.subplots(5, 1, sharex=True)
@@ -107,7 +133,17 @@ def draw_retrieval(fig, history, title: str = "", summary: dict | None = None):
 
 
 def save_retrieval_figure(history, path, title: str = "", summary: dict | None = None):
-    """The figure of `retrieval_figure`, saved to `path` (110 dpi); returns `path`."""
+    """The panels of `retrieval_figure`, drawn on a `figure_for_file` and saved (110 dpi).
+
+    Args:
+        history: a `Result.history` (one trajectory).
+        path: the image file.
+        title: the figure's title.
+        summary: a `summary_to_json` dict, as in `retrieval_figure`.
+
+    Returns:
+        `path`, as given.
+    """
     fig = draw_retrieval(
         figure_for_file(figsize=FIGSIZE, layout="constrained"), history, title, summary
     )

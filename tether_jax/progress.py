@@ -19,7 +19,14 @@ MARKS = (25, 50, 75)  # percent at which a plain-line report prints a line
 
 
 def format_length(L_m: float) -> str:
-    """A length for people: '12.3 km' above 10 km... '250 m' below 1 km."""
+    """A length for people: '12.3 km' above 10 km... '250 m' below 1 km.
+
+    Args:
+        L_m: the length [m].
+
+    Returns:
+        The text ('n/a' for a non-finite length).
+    """
     if not math.isfinite(L_m):
         return "n/a"
     if L_m >= 10e3:
@@ -42,7 +49,8 @@ class RetrievalProgress:
 
     Args:
         label: what runs (e.g. the scenario name).
-        L_initial, L_final: the retrieval's first and last length [m].
+        L_initial: the retrieval's first length [m].
+        L_final: the retrieval's last length [m].
         enabled: False makes every method a no-op.
         stream: where to write (default: standard error).
         tty: force the terminal (True) or plain-line (False) form; default: ask the
@@ -82,7 +90,14 @@ class RetrievalProgress:
             self._bar.set_postfix_str("compiling or loading the program", refresh=True)
 
     def percent(self, L_m: float) -> float:
-        """Share of the retrieval done at length L [%], in ln(L_initial / L)."""
+        """Share of the retrieval done at a length, measured in ln(L_initial / L).
+
+        Args:
+            L_m: the length [m].
+
+        Returns:
+            The share [%], clipped to [0, 100] (0 for a non-finite or non-positive L).
+        """
         if not (math.isfinite(L_m) and L_m > 0):
             return 0.0
         return 100.0 * min(max(math.log(self.L_initial / L_m) / self._span, 0.0), 1.0)
@@ -93,7 +108,13 @@ class RetrievalProgress:
         return f"L {format_length(L_m)}, t {t_s / 3600:.2f} h simulated, {steps:,} steps{rate}"
 
     def update(self, L_m: float, t_s: float, steps: int) -> None:
-        """Report the state reached: length [m], simulated time [s], solver steps."""
+        """Report the state reached.
+
+        Args:
+            L_m: length [m].
+            t_s: simulated time [s].
+            steps: solver steps so far.
+        """
         if not self.enabled:
             return
         self._last = (L_m, t_s, steps)
@@ -107,7 +128,11 @@ class RetrievalProgress:
             self._line(f"{mark} % ({self._describe(L_m, t_s, steps)})")
 
     def close(self, outcome: str | None = None) -> None:
-        """End the report; `outcome` (e.g. the status name) goes on the last line."""
+        """End the report.
+
+        Args:
+            outcome: goes on the last line (e.g. the status name).
+        """
         if not self.enabled:
             return
         L_m, t_s, steps = self._last
@@ -133,12 +158,18 @@ class RetrievalProgress:
 
 
 class CountProgress:
-    """Progress over a count (e.g. the samples of a sweep): a `tqdm` bar on a terminal,
-    else a plain line at each 10 % and at the end.
+    """Progress over a count (e.g. the samples of a sweep).
+
+    A `tqdm` bar on a terminal, else a plain line at each 10 % and at the end.
 
     Args:
-        label: what runs.  total: the count to reach.  initial: already done.
-        unit: the counted thing ('sample').  enabled, stream, tty: as `RetrievalProgress`.
+        label: what runs.
+        total: the count to reach.
+        initial: already done.
+        unit: the counted thing ('sample').
+        enabled: as `RetrievalProgress`.
+        stream: as `RetrievalProgress`.
+        tty: as `RetrievalProgress`.
     """
 
     def __init__(
@@ -178,13 +209,21 @@ class CountProgress:
         return (n // step + 1) * step
 
     def note(self, text: str) -> None:
-        """A short status beside the count (e.g. 'compiling', the status counts)."""
+        """Show a short status beside the count.
+
+        Args:
+            text: e.g. 'compiling', the status counts.
+        """
         self._note = text
         if self._bar is not None:
             self._bar.set_postfix_str(text, refresh=True)
 
     def update(self, k: int) -> None:
-        """`k` more done."""
+        """Count more done.
+
+        Args:
+            k: how many more.
+        """
         if not self.enabled:
             return
         self.n += int(k)
@@ -196,6 +235,7 @@ class CountProgress:
             self._next = self._next_mark(self.n)
 
     def close(self) -> None:
+        """End the report (the bar closed, or the last plain line printed)."""
         if not self.enabled:
             return
         if self._bar is not None:
