@@ -51,7 +51,17 @@ def _values(sys: System, theta, y):
 
 
 def monitor_values(sys: System, theta, y):
-    """The monitored quantities at one state (also the initial monitor values)."""
+    """The monitored quantities at one state (also the initial monitor values).
+
+    Args:
+        sys: the `System`.
+        theta: true anomaly [rad].
+        y: the physical state.
+
+    Returns:
+        (N_MONITOR,) values in the order of `MONITOR_NAMES` (SI: N, m, rad, -); the
+        below-`FLOOR_REGION_M` entries are +-NONE above that length.
+    """
     tension, high, L, q = _values(sys, theta, y)
     below = L < FLOOR_REGION_M
     return jnp.stack(
@@ -74,13 +84,31 @@ _IS_MIN = np.array([True, False, True, False, False, False, False, False])
 
 
 def monitor_update(sys: System, m, theta, y):
+    """Fold one state into the running monitors.
+
+    Args:
+        sys: the `System`.
+        m: the running monitors (N_MONITOR,).
+        theta: true anomaly [rad].
+        y: the physical state.
+
+    Returns:
+        The updated monitors: running min or max per entry; the length at the minimum
+        tension follows the minimum tension.
+    """
     new = monitor_values(sys, theta, y)
     out = jnp.where(_IS_MIN, jnp.minimum(m, new), jnp.maximum(m, new))
     return out.at[1].set(jnp.where(new[0] < m[0], new[1], m[1]))
 
 
 class MonitoredSolver(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolver):
-    """Wrap an adaptive solver; update the monitors after each step."""
+    """Wrap an adaptive solver; update the monitors after each step.
+
+    The diffrax solver interface forwards to `solver`.
+
+    Attributes:
+        solver: the wrapped diffrax solver.
+    """
 
     solver: diffrax.AbstractSolver
 
@@ -136,7 +164,14 @@ class MonitoredSolver(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSol
 
 
 def state_norm(x):
-    """RMS norm over the physical state only (monitors carry no error)."""
+    """RMS norm over the physical state only (monitors carry no error).
+
+    Args:
+        x: a state, or an error estimate, with the monitors after N_STATE.
+
+    Returns:
+        The RMS of x[:N_STATE].
+    """
     x = x[:N_STATE]
     return jnp.sqrt(jnp.mean(x**2))
 
@@ -149,7 +184,11 @@ class RecordingController(diffrax.AbstractAdaptiveStepSizeController):
     made_jump=True)` can then be continued by a second `diffeqsolve` from its end with
     `dt0=dt_next` and the same states, and takes exactly the steps the single solve would
     have taken (how `simulate` splits one retrieval into segments to report its
-    progress without a host callback in the compiled program)."""
+    progress without a host callback in the compiled program).
+
+    Attributes:
+        inner: the step-size controller it behaves as.
+    """
 
     inner: diffrax.AbstractAdaptiveStepSizeController
 

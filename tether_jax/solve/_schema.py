@@ -69,9 +69,17 @@ assert tuple(HISTORY_UNITS) == HISTORY_NAMES
 
 
 def summary_to_json(result) -> dict:
-    """The summary of a single (unbatched) `Result` as plain JSON-ready values (SI; angles
-    in degrees where the key says so).  Non-finite values (e.g. after a solver failure,
-    or no sample below 3 km) become None (JSON null)."""
+    """The summary of a single (unbatched) `Result` as plain JSON-ready values.
+
+    SI; angles in degrees where the key says so.  Non-finite values (e.g. after a solver
+    failure, or no sample below 3 km, `_monitor.FLOOR_REGION_M`) become None (JSON null).
+
+    Args:
+        result: an unbatched `Result`.
+
+    Returns:
+        A dict of floats, None, ints, the status key and the nested "impulse_Ns" dict.
+    """
     nan_to_none = lambda x: x if np.isfinite(x) else None  # noqa: E731
     s = {k: nan_to_none(float(np.asarray(v))) for k, v in result.summary.items()}
     deg = lambda x: None if x is None else float(np.degrees(x))  # noqa: E731

@@ -8,7 +8,15 @@ import enum
 
 
 class Status(enum.IntEnum):
-    """Per-trajectory outcome (an integer array inside jit; never raises)."""
+    """Per-trajectory outcome (an integer array inside jit; never raises).
+
+    Attributes:
+        REACHED_FINAL_LENGTH: the retrieval reached the final length.
+        SLACK: an end tension reached zero (the slack criterion fired): the run stops.
+        SOLVER_FAILURE: max_steps reached, step size collapsed or a non-finite state.
+        INCOMPLETE: the integration reached t1 before the final length or slack.
+        INVALID_INPUT: non-finite or non-physical inputs: nothing was integrated.
+    """
 
     REACHED_FINAL_LENGTH = 0
     SLACK = 1
@@ -38,7 +46,17 @@ class Status(enum.IntEnum):
 
     @classmethod
     def from_key(cls, key: str) -> Status:
-        """The status of a `key` ('slack' -> Status.SLACK)."""
+        """The status of a key.
+
+        Args:
+            key: a `Status.key` ('slack' -> Status.SLACK); case-insensitive.
+
+        Returns:
+            The `Status`.
+
+        Raises:
+            KeyError: an unknown key.
+        """
         return cls[key.upper()]
 
 
