@@ -19,10 +19,17 @@ HOLDOUT_OFFSET = 1_000_000  # held-out sample indices start here (training: 0, 1
 
 
 class CaseBatch(eqx.Module):
-    """Batched (params, scenario) with a leading axis, and per tuned field the factor
-    and offset of its dispersion: the value a case uses is mult * tuned + off (1, 0 for
-    a field that is not dispersed; the draw, 0 for mode "scale"; 1, the draw for mode
-    "offset")."""
+    """Batched (params, scenario) with a leading axis, and per tuned field its dispersion.
+
+    The value a case uses is mult * tuned + off (1, 0 for a field that is not dispersed;
+    the draw, 0 for mode "scale"; 1, the draw for mode "offset").
+
+    Attributes:
+        inputs: the batched (params, scenario).
+        mult: (n, n_tuned) factors.
+        off: (n, n_tuned) offsets (SI).
+        indices: the spec's sample indices (int64).
+    """
 
     inputs: tuple
     mult: jax.Array
@@ -31,13 +38,27 @@ class CaseBatch(eqx.Module):
 
     @property
     def size(self) -> int:
+        """n, the number of cases."""
         return int(np.shape(self.indices)[0])
 
 
 def case_batch(spec, indices, tset: Tunables) -> CaseBatch:
-    """The dispersed cases `indices` of a sweep spec (same draws as `tether-jax sweep`),
-    prepared for `batch_loss`.  `ValueError` for an empty batch, an index whose draw is
-    invalid, or a tuned field dispersed with mode "absolute" (tuning would not reach it)."""
+    """The dispersed cases of a sweep spec, prepared for `batch_loss`.
+
+    The same draws as `tether-jax sweep`.
+
+    Args:
+        spec: the `SweepSpec`.
+        indices: the sample indices.
+        tset: the `Tunables`.
+
+    Returns:
+        The `CaseBatch`.
+
+    Raises:
+        ValueError: an empty batch, an index whose draw is invalid, or a tuned field
+            dispersed with mode "absolute" (tuning would not reach it).
+    """
 
     idx = np.asarray(indices, dtype=np.int64).reshape(-1)
     if idx.size == 0:
@@ -70,8 +91,15 @@ def case_batch(spec, indices, tset: Tunables) -> CaseBatch:
 
 
 def aggregate(losses, cvar: float | None = None):
-    """Mean of the per-case losses, or with `cvar` = beta in (0, 1] the conditional value
-    at risk: the mean of the worst ceil(beta n) of them."""
+    """Aggregate the per-case losses: their mean, or their conditional value at risk.
+
+    Args:
+        losses: (n,) per-case losses.
+        cvar: None (the mean), or beta in (0, 1]: the mean of the worst ceil(beta n).
+
+    Returns:
+        The aggregated loss (a scalar).
+    """
     if cvar is None:
         return jnp.mean(losses)
     k = max(1, math.ceil(cvar * losses.shape[0]))
@@ -86,8 +114,22 @@ def batch_loss(
     config: GradConfig,
     cvar: float | None = None,
 ):
-    """(J_batch, (losses, terms, metrics)): the aggregated loss over the batch at the
-    normalized coordinates x (each case: its dispersed inputs with the tuned values)."""
+    """The aggregated loss over the batch at normalized coordinates.
+
+    Each case uses its dispersed inputs with the tuned values.
+
+    Args:
+        x: (n_tuned,) normalized coordinates.
+        tset: the `Tunables`.
+        batch: the `CaseBatch`.
+        objective: the `Objective`.
+        config: the `GradConfig`.
+        cvar: as in `aggregate`.
+
+    Returns:
+        (J_batch, (losses, terms, metrics)): the aggregate and, per case, the loss, the
+        weighted terms and the metrics of `case_loss`.
+    """
     values = tset.values(x)
 
     def one(inputs, mult, off):
@@ -102,9 +144,22 @@ def batch_loss(
 def value_and_grad(
     x, tset: Tunables, batch: CaseBatch, objective: Objective, config: GradConfig, cvar=None
 ):
-    """((J, aux), dJ/dx) of `batch_loss`, jitted (`value_and_grad.lower(...)` compiles it
-    ahead of time): reverse mode through the configured adjoint, or forward mode
-    (jax.jacfwd) with adjoint "forward"."""
+    """`batch_loss` and its gradient, jitted.
+
+    `value_and_grad.lower(...)` compiles it ahead of time.  Reverse mode through the
+    configured adjoint, or forward mode (jax.jacfwd) with adjoint "forward".
+
+    Args:
+        x: (n_tuned,) normalized coordinates.
+        tset: the `Tunables`.
+        batch: the `CaseBatch`.
+        objective: the `Objective`.
+        config: the `GradConfig` (its adjoint picks the mode).
+        cvar: as in `aggregate`.
+
+    Returns:
+        ((J, aux), dJ/dx), aux as in `batch_loss`.
+    """
     fn = lambda z: batch_loss(z, tset, batch, objective, config, cvar)  # noqa: E731
     if config.adjoint == "forward":
         grad, aux = jax.jacfwd(fn, has_aux=True)(x)
@@ -123,5 +178,17 @@ def loss_only(
     config: GradConfig,
     cvar: float | None = None,
 ):
-    """(J, aux) of `batch_loss`, jitted: the loss without its gradient."""
+    """`batch_loss`, jitted: the loss without its gradient.
+
+    Args:
+        x: (n_tuned,) normalized coordinates.
+        tset: the `Tunables`.
+        batch: the `CaseBatch`.
+        objective: the `Objective`.
+        config: the `GradConfig`.
+        cvar: as in `aggregate`.
+
+    Returns:
+        (J, aux) as in `batch_loss`.
+    """
     return _loss_only_jit(x, tset, batch, objective, config, cvar)

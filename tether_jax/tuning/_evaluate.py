@@ -15,7 +15,17 @@ from ._loop import _load_spec
 
 
 def holdout_indices(n: int) -> np.ndarray:
-    """n held-out sample indices, disjoint from any training batch."""
+    """Held-out sample indices, disjoint from any training batch.
+
+    Args:
+        n: how many.
+
+    Returns:
+        (n,) int64 indices from `HOLDOUT_OFFSET` on.
+
+    Raises:
+        ValueError: n < 1.
+    """
     if n < 1:
         raise ValueError(f"the held-out set needs at least 1 case, got {n}")
     return HOLDOUT_OFFSET + np.arange(n, dtype=np.int64)
@@ -29,10 +39,25 @@ def evaluate(
     chunk: int | None = None,
     progress: bool = False,
 ) -> dict:
-    """Forward Monte Carlo of the spec's cases `indices` with the tuned `values` set
-    (None: the paper's preset), through `sweep.run_samples`: the paper's hard clip and
-    switch-on, and the default `SolverConfig` tolerances (Dopri8, rtol 1e-6, atol 1e-8).
-    Returns the sweep's result columns."""
+    """Forward Monte Carlo of a spec's cases with the tuned values set.
+
+    Through `sweep.run_samples`: the paper's hard clip and switch-on, and the default
+    solver and tolerances of `sweep.SolverSpec()` (defined in `SolverConfig`,
+    tether_jax/solve/_solvers.py).
+
+    Args:
+        spec: a `SweepSpec` or the path of a TOML spec.
+        values: {field: value} set on top of the spec's `set` (None: the paper's preset).
+        indices: the sample indices to run.
+        chunk: samples per compiled batch (None: the sweep's default).
+        progress: report progress.
+
+    Returns:
+        The sweep's result columns.
+
+    Raises:
+        TypeError: `spec` is neither a `SweepSpec` nor a path.
+    """
 
     spec = _load_spec(spec)
     new_set = {**spec.set, **(values or {})}
@@ -43,10 +68,22 @@ def evaluate(
 
 
 def summarize(cols: Mapping[str, np.ndarray], tension_floor: float) -> dict:
-    """Held-out statistics (SI): counts, P(slack), mean/median/p95 total impulse, minimum
-    tension (worst case, 1st percentile, median), cases below the floor, retrieval time,
-    final rotations.  Probabilities and the floor count are over the simulated cases
-    (INVALID_INPUT rows, never integrated, are counted apart as `invalid`)."""
+    """Held-out statistics (SI).
+
+    Counts, P(slack), mean/median/p95 total impulse, minimum tension (worst case, 1st
+    percentile, median), cases below the floor, retrieval time, final rotations (p95,
+    degrees).  Probabilities and the floor count are over the simulated cases
+    (INVALID_INPUT rows, never integrated, are counted apart as `invalid`); the impulse,
+    tension, time and rotation statistics are over the cases that reached the final
+    length (None where there are none).
+
+    Args:
+        cols: the sweep's result columns (`evaluate`).
+        tension_floor: the floor [N].
+
+    Returns:
+        A flat dict of counts, floats and None.
+    """
     status = np.asarray(cols["status"])
     ok = status == Status.REACHED_FINAL_LENGTH
     simulated = status != Status.INVALID_INPUT

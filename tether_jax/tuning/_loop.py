@@ -35,12 +35,23 @@ OPTIMIZERS = ("adam", "sgd")
 class TuneSettings:
     """How a tuning run proceeds (all but `iterations` must match to resume).
 
-    learning_rate: peak step in the normalized coordinates x (0.05 = 5 % of each
-    field's initial value per iteration at most, for Adam), reached after `warmup`
-    iterations and decayed by a cosine to a tenth at `iterations`; gradients are clipped
-    to global norm `clip_norm`.  cvar: None (mean loss over the batch) or beta in
-    (0, 1] (mean of the worst ceil(beta n) cases).  margin: relative margin on the
-    stability bounds."""
+    Attributes:
+        fields: the tuned field paths.
+        train: the training sample indices (distinct, >= 0).
+        iterations: the number of gradient steps (>= 0).
+        learning_rate: peak step in the normalized coordinates x (0.05 = 5 % of each
+            field's initial value per iteration at most, for Adam), reached after
+            `warmup` iterations and decayed by a cosine to a tenth at `iterations`.
+        optimizer: "adam" or "sgd".
+        warmup: iterations of the warm-up (>= 0).
+        clip_norm: gradients are clipped to this global norm.
+        cvar: None (mean loss over the batch) or beta in (0, 1] (mean of the worst
+            ceil(beta n) cases).
+        margin: relative margin on the stability bounds (>= 0).
+
+    Raises:
+        ValueError: a setting out of range (checked at construction).
+    """
 
     fields: tuple[str, ...]
     train: tuple[int, ...]
@@ -77,6 +88,11 @@ class TuneSettings:
             raise ValueError(f"margin must be >= 0, got {self.margin!r}")
 
     def optimizer_chain(self):
+        """The optax optimizer of these settings.
+
+        Returns:
+            Global-norm clipping, then Adam or SGD on the warm-up cosine-decay schedule.
+        """
         import optax
 
         end = max(self.iterations, self.warmup + 1)
@@ -93,8 +109,18 @@ class TuneSettings:
 
 @dataclasses.dataclass
 class TuneResult:
-    """What `tune` returns: initial, final and best (lowest batch loss) values per field
-    (SI, tied fields included), the per-iteration history and the checkpoint path."""
+    """What `tune` returns.
+
+    Attributes:
+        scenario: the spec's scenario name.
+        initial: initial value per field (SI, tied fields included).
+        final: final value per field (likewise).
+        best: the values of the iteration with the lowest finite batch loss.
+        best_iteration: that iteration.
+        history: the per-iteration entries.
+        checkpoint: the checkpoint path, or None.
+        settings: the `TuneSettings`.
+    """
 
     scenario: str
     initial: dict[str, float]
@@ -107,7 +133,15 @@ class TuneResult:
 
 
 def describe(obj) -> Any:
-    """A JSON-ready description of an Objective / GradConfig (fields; solvers by name)."""
+    """A JSON-ready description of an Objective / GradConfig.
+
+    Args:
+        obj: an `Objective`, `GradConfig` or any field of them.
+
+    Returns:
+        Modules as {field: description}, solvers by class name, arrays as floats, other
+        values as they are.
+    """
     if isinstance(obj, diffrax.AbstractSolver):
         return type(obj).__name__
     if isinstance(obj, eqx.Module):
@@ -165,7 +199,17 @@ def _write_checkpoint(path: Path, state: dict) -> None:
 
 
 def read_checkpoint(path) -> dict:
-    """A tuning checkpoint (JSON); `ValueError` if missing, unreadable or foreign."""
+    """Read a tuning checkpoint (JSON).
+
+    Args:
+        path: the checkpoint file.
+
+    Returns:
+        The checkpoint's dict.
+
+    Raises:
+        ValueError: the file is missing, unreadable or not a tuning checkpoint.
+    """
     path = Path(path)
     try:
         state = json.loads(path.read_text())
@@ -209,25 +253,44 @@ def tune(
 ) -> TuneResult:
     """Tune gains (and optionally schedule parameters) of a sweep spec's scenario.
 
+    Everything is validated before any compute: the spec and fields, an empty batch,
+    weights, settings, and the initial gains against the paper's stability region.
+
     Args:
         spec: a `SweepSpec` or the path of a TOML spec: its preset (after `set`) gives the
             initial values, its dispersions the training cases.
-        fields: tuned field paths (default `GAIN_FIELDS`); schedule=True adds the
-            schedule's own parameters (`schedule_fields`: its `tunable_fields`).
+        fields: tuned field paths (default `GAIN_FIELDS`).
+        schedule: add the schedule's own parameters (`schedule_fields`: its
+            `tunable_fields`).
         train: number of training cases (sample indices 0..n-1 of the spec) or the
             indices themselves (held-out evaluations use indices >= `HOLDOUT_OFFSET`).
-        iterations, learning_rate, optimizer, warmup, clip_norm, cvar, margin: see
-            `TuneSettings`.
-        objective, config: the loss (`Objective`) and the differentiable solve
-            (`GradConfig`).
+        iterations: see `TuneSettings`.
+        learning_rate: see `TuneSettings`.
+        optimizer: see `TuneSettings`.
+        warmup: see `TuneSettings`.
+        clip_norm: see `TuneSettings`.
+        cvar: see `TuneSettings`.
+        margin: see `TuneSettings`.
+        objective: the loss (`Objective`; default `Objective()`).
+        config: the differentiable solve (`GradConfig`; default `GradConfig()`).
         checkpoint: JSON path written after every iteration (values, optimizer state,
-            history); resume=True continues from it (same spec, settings, objective and
-            config; `iterations` may grow).
+            history).
+        resume: continue from `checkpoint` (same spec, settings, objective and config;
+            `iterations` may grow).
         progress: print one line per iteration (True), nothing (False), or call a
             function with each history entry.
-    Everything is validated before any compute (`ValueError` naming the problem): the
-    spec and fields, an empty batch, weights, settings, and the initial gains against the
-    paper's stability region.
+
+    Returns:
+        The `TuneResult`.
+
+    Raises:
+        ValueError: naming the problem: invalid spec, fields, batch, weights or
+            settings; training indices in the held-out range; control.L_on tuned without
+            a `GradConfig.gate_width`; initial gains outside the stability region; resume
+            without a path, or from a foreign or mismatched checkpoint; an existing
+            checkpoint without resume.
+        TypeError: `spec` is neither a `SweepSpec` nor a path, or `objective` / `config`
+            of the wrong type.
     """
     import optax
 

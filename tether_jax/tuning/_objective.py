@@ -16,11 +16,19 @@ _Z_MAX = 30.0  # soft cap of (floor - tension) / tau inside exp (keeps the integ
 
 
 class LossWeights(eqx.Module):
-    """Weights of the objective's terms (SI).  impulse and tension must be > 0, the
-    others >= 0 (see the module docstring for each term).
+    """Weights of the objective's terms (SI).
 
-    impulse [1/(N s)], tension [1/N], rotation [1/rad^2], vibration [-], time [1/s],
-    incomplete [-] (per unit of ln(L_end / L_final))."""
+    impulse and tension must be > 0, the others >= 0 (the module docstring of
+    `tether_jax.tuning` describes each term); `Objective` checks them.
+
+    Attributes:
+        impulse: [1/(N s)].
+        tension: [1/N].
+        rotation: [1/rad^2].
+        vibration: [-].
+        time: [1/s].
+        incomplete: [-] (per unit of ln(L_end / L_final)).
+    """
 
     impulse: float = 1e-4
     tension: float = 10.0
@@ -36,11 +44,17 @@ _REQUIRED_POSITIVE = ("impulse", "tension")
 class Objective(eqx.Module):
     """The differentiable loss of one retrieval: weights and smoothing scales (SI).
 
-    tension_floor [N]: the floor the end tensions should stay above.
-    tension_temperature tau [N]: width of the soft minimum and of the hinge.
-    tension_window W [rad of orbit]: the duration below the floor that counts as "one
-        sample" of the soft minimum.
-    impulse_smoothing delta [N]: |T| is replaced by sqrt(T^2 + delta^2) - delta."""
+    Attributes:
+        weights: the `LossWeights`.
+        tension_floor: the floor [N] the end tensions should stay above.
+        tension_temperature: tau [N], width of the soft minimum and of the hinge.
+        tension_window: W [rad of orbit], the duration below the floor that counts as
+            "one sample" of the soft minimum.
+        impulse_smoothing: delta [N]: |T| is replaced by sqrt(T^2 + delta^2) - delta.
+
+    Raises:
+        ValueError: a weight or scale out of range (`validate_objective`).
+    """
 
     weights: LossWeights = LossWeights()
     tension_floor: float = 0.2
@@ -53,7 +67,17 @@ class Objective(eqx.Module):
 
 
 def validate_objective(obj: Objective) -> None:
-    """`ValueError` naming the first weight or scale out of range (concrete values only)."""
+    """Check the weights and scales of an objective (concrete values only).
+
+    Every weight finite and >= 0 (impulse and tension > 0), the temperature, window and
+    smoothing > 0, the floor finite.
+
+    Args:
+        obj: the `Objective`.
+
+    Raises:
+        ValueError: naming the first weight or scale out of range.
+    """
     w = obj.weights
     for name in dataclasses.fields(w):
         v = getattr(w, name.name)
@@ -79,7 +103,15 @@ TERMS = ("impulse", "tension", "rotation", "vibration", "time", "incomplete")
 
 
 def loss_terms(m: dict, objective: Objective) -> dict:
-    """The weighted terms of J (and "total") from `solve_case`'s output."""
+    """The weighted terms of J (and "total") from `solve_case`'s output.
+
+    Args:
+        m: the dict that `solve_case` returns.
+        objective: the `Objective`.
+
+    Returns:
+        {term: value} for each of `TERMS` and "total" (their sum), dimensionless.
+    """
     w = objective.weights
     q, qd = m["final_q"], m["final_qd"]
     tau = objective.tension_temperature
@@ -100,7 +132,15 @@ def loss_terms(m: dict, objective: Objective) -> dict:
 
 
 def soft_min_tension(m: dict, objective: Objective):
-    """T_soft [N]: the log-sum-exp soft minimum of both end tensions over the run."""
+    """The log-sum-exp soft minimum of both end tensions over the run.
+
+    Args:
+        m: the dict that `solve_case` returns.
+        objective: the `Objective`.
+
+    Returns:
+        T_soft [N].
+    """
     tau = objective.tension_temperature
     return objective.tension_floor - tau * jnp.log(
         m["tension_integral_rad"] / objective.tension_window

@@ -33,7 +33,16 @@ class StabilityRegion:
     (the schedule at the undisturbed state) and nu(L), omega_c(L): each bounded gain must
     satisfy K(nu, eta') >= (1 + margin) bound (K_gamma, K_alpha > 2, K_A1, K_B1 > 3/k,
     K_A2, K_B2 > 6/k; gains at gamma = 0) and K_c omega_c + 2 eta' >= margin omega_c
-    at every grid point.  K_0 (a feed-forward bias) has no condition."""
+    at every grid point.  K_0 (a feed-forward bias) has no condition.  Build with
+    `StabilityRegion.along`.
+
+    Attributes:
+        L: the grid of lengths [m].
+        nu: nu(L).
+        eta_p: the nominal eta'(L).
+        omega_c: omega_c(L).
+        margin: the relative margin of the conditions.
+    """
 
     L: np.ndarray
     nu: np.ndarray
@@ -45,6 +54,17 @@ class StabilityRegion:
     def along(
         cls, params: Params, scenario: Scenario, *, margin: float = 1e-3, n: int = 257
     ) -> StabilityRegion:
+        """The region along a scenario's nominal retrieval.
+
+        Args:
+            params: the `Params` (unbatched).
+            scenario: the `Scenario` (unbatched).
+            margin: the relative margin of the conditions.
+            n: the number of grid lengths (geometric spacing).
+
+        Returns:
+            The `StabilityRegion`.
+        """
         p = jax.tree.map(lambda a: float(np.asarray(a)), params)
         L_hi = min(float(p.L_initial), float(np.asarray(scenario.control.L_on)))
         L = np.geomspace(float(p.L_final), max(L_hi, float(p.L_final)), n)
@@ -61,14 +81,27 @@ class StabilityRegion:
         return cls(L=L, nu=nu, eta_p=eta_p, omega_c=np.sqrt(omega_c2), margin=margin)
 
     def gain_values(self, gain) -> np.ndarray:
-        """K(nu(L), eta'(L)) at gamma = 0 over the grid."""
+        """A gain's values over the grid.
+
+        Args:
+            gain: a `Gain`.
+
+        Returns:
+            K(nu(L), eta'(L)) at gamma = 0, shaped like `L`.
+        """
         return np.asarray(
             jax.vmap(lambda nu, e: gain(nu, e, 0.0))(jnp.asarray(self.nu), jnp.asarray(self.eta_p))
         )
 
     def deficits(self, gains) -> dict[str, float]:
-        """Per condition, how far the gains are below it (<= 0: satisfied): the bounded
-        gains in units of K, "K_c" in units of K_c."""
+        """Per condition, how far the gains are below it (<= 0: satisfied).
+
+        Args:
+            gains: the `Gains`.
+
+        Returns:
+            {name: deficit}: the bounded gains in units of K, "K_c" in units of K_c.
+        """
         out = {}
         for name, bound in STABILITY_BOUNDS.items():
             out[name] = float(
@@ -79,6 +112,14 @@ class StabilityRegion:
         return out
 
     def violations(self, gains) -> list[str]:
+        """The conditions the gains violate, in words.
+
+        Args:
+            gains: the `Gains`.
+
+        Returns:
+            One message per violated condition (empty: all satisfied).
+        """
         msgs = []
         for name, d in self.deficits(gains).items():
             if d > 0:
@@ -121,10 +162,22 @@ def _boxes(name: str, p: Params, values: Mapping[str, float]) -> tuple[float, fl
 
 
 def project(values, tset: Tunables, base, *, margin: float = 1e-3) -> np.ndarray:
-    """Values moved back into the feasible set (numpy, SI): schedule parameters and L_T
-    clipped to their boxes; then every bounded gain below the stability region raised
-    by its deficit through its tuned const term (or its 1/(-eta') term, or K_c itself),
-    on the region along the nominal retrieval with the current schedule."""
+    """Values moved back into the feasible set.
+
+    Every tuned field but the gains (schedule parameters, L_T, L_on) is clipped to its
+    box; then every bounded gain below the stability region is raised by its deficit
+    through its tuned const term (or its 1/(-eta') term, or K_c itself), on the region
+    along the nominal retrieval with the current schedule.
+
+    Args:
+        values: (n_tuned,) values (SI).
+        tset: the `Tunables`.
+        base: (params, scenario), possibly batched (its first member is used).
+        margin: the relative margin of the conditions.
+
+    Returns:
+        The projected values (numpy, SI).
+    """
     v = np.array(values, dtype=np.float64)
     params0, scenario0 = _nominal(base)
     current = dict(zip(tset.names, v.tolist(), strict=True))
@@ -149,7 +202,16 @@ def project(values, tset: Tunables, base, *, margin: float = 1e-3) -> np.ndarray
 
 
 def check_stability(params: Params, scenario: Scenario, *, margin: float = 1e-3) -> None:
-    """`ValueError` listing every gain condition the scenario's gains violate."""
+    """Check the scenario's gains against the paper's stability region.
+
+    Args:
+        params: the `Params` (of a batch, the first member is used).
+        scenario: the `Scenario` (likewise).
+        margin: the relative margin of the conditions.
+
+    Raises:
+        ValueError: listing every gain condition the gains violate.
+    """
     region = StabilityRegion.along(
         _nominal((params, scenario))[0], _nominal((params, scenario))[1], margin=margin
     )

@@ -30,8 +30,18 @@ _TUNABLE_ROOTS = ("gains.", "control.", "schedule.")
 
 
 def schedule_fields(schedule) -> tuple[str, ...]:
-    """The field paths of a schedule's own tunable parameters, as it declares them
-    (`AbstractSchedule.tunable_fields`), e.g. ("schedule.c_tilde",)."""
+    """The field paths of a schedule's own tunable parameters, as it declares them.
+
+    Args:
+        schedule: the scenario's schedule.
+
+    Returns:
+        `AbstractSchedule.tunable_fields` prefixed with "schedule.", e.g.
+        ("schedule.c_tilde",).
+
+    Raises:
+        ValueError: the schedule is not an `AbstractSchedule`.
+    """
     if not isinstance(schedule, AbstractSchedule):
         raise ValueError(
             f"a {type(schedule).__name__} schedule declares no tunable_fields: subclass "
@@ -41,9 +51,19 @@ def schedule_fields(schedule) -> tuple[str, ...]:
 
 
 class Tunables(eqx.Module):
-    """The tuned fields (sweep field paths, SI) and their normalized coordinates x:
-    value = initial + scale * x (scale = |initial|, at least 1 for gain terms).  `ties`
-    lists, per field, the fields that take the same value.  Build with `tunables`."""
+    """The tuned fields (sweep field paths, SI) and their normalized coordinates x.
+
+    value = initial + scale * x (scale = |initial|, at least 1 for gain terms).  Build
+    with `tunables`.
+
+    Attributes:
+        names: the tuned field paths (static).
+        targets: a `sweep.Target` per name (static).
+        tied: per name, the tuple of tied Targets: the fields that take the same value
+            (static).
+        initial: (n,) the initial values (SI).
+        scales: (n,) the scales of the coordinates (SI).
+    """
 
     names: tuple[str, ...] = eqx.field(static=True)
     targets: tuple = eqx.field(static=True)  # sweep.Target per name
@@ -53,16 +73,41 @@ class Tunables(eqx.Module):
 
     @property
     def size(self) -> int:
+        """n, the number of tuned fields."""
         return len(self.names)
 
     def values(self, x):
+        """The field values at normalized coordinates.
+
+        Args:
+            x: (n,) coordinates.
+
+        Returns:
+            (n,) values, initial + scales * x (SI).
+        """
         return self.initial + self.scales * x
 
     def coordinates(self, values):
+        """The normalized coordinates of field values (the inverse of `values`).
+
+        Args:
+            values: (n,) values (SI).
+
+        Returns:
+            (n,) coordinates.
+        """
         return (jnp.asarray(values) - self.initial) / self.scales
 
     def apply(self, values, inputs):
-        """(params, scenario) with every tuned (and tied) field set to `values` (n,)."""
+        """Set every tuned (and tied) field.
+
+        Args:
+            values: (n,) values (SI).
+            inputs: (params, scenario).
+
+        Returns:
+            (params, scenario) with the fields set.
+        """
         nodes, vals = [], []
         for i, (t, tied) in enumerate(zip(self.targets, self.tied, strict=True)):
             for target in (t, *tied):
@@ -73,7 +118,14 @@ class Tunables(eqx.Module):
         )
 
     def as_dict(self, values) -> dict[str, float]:
-        """{field: value} including tied fields (JSON-ready floats)."""
+        """The values by field path, including tied fields.
+
+        Args:
+            values: (n,) values (SI).
+
+        Returns:
+            {field: value} (JSON-ready floats).
+        """
         v = np.asarray(values, dtype=np.float64)
         out = {}
         for i, (t, tied) in enumerate(zip(self.targets, self.tied, strict=True)):
@@ -83,12 +135,27 @@ class Tunables(eqx.Module):
 
 
 def tunables(base, fields: Sequence[str] | None = None, *, schedule: bool = False) -> Tunables:
-    """Tunables over (params, scenario) `base` (e.g. `sweep.base_inputs(spec)`).
+    """The `Tunables` over a (params, scenario) base.
 
-    fields: sweep field paths under gains., control. or schedule. (default: `GAIN_FIELDS`,
-    the three terms of the seven gains, K_c and L_T); schedule=True adds the schedule's
-    own parameters (`schedule_fields`: what the schedule declares, e.g. c~, L1, L2, the
-    Eq. 17 gains)."""
+    A field in `TIES` whose tied field has the same value in `base` (and is not tuned
+    itself) moves it too.
+
+    Args:
+        base: (params, scenario), e.g. `sweep.base_inputs(spec)`.
+        fields: sweep field paths under gains., control. or schedule. (default:
+            `GAIN_FIELDS`, the three terms of the seven gains, K_c and L_T).
+        schedule: add the schedule's own parameters (`schedule_fields`: what the
+            schedule declares, e.g. c~, L1, L2, the Eq. 17 gains).
+
+    Returns:
+        The `Tunables`, with the values of `base` as initial values.
+
+    Raises:
+        ValueError: no fields, a field listed twice, a field outside gains., control.,
+            schedule., a field that starts at 0 with no scale floor, or (from
+            `schedule_fields`) a schedule that declares no tunable fields; errors of
+            `sweep.resolve_field` for an unknown path.
+    """
 
     names = list(GAIN_FIELDS if fields is None else fields)
     if schedule:
