@@ -14,10 +14,19 @@ from ._spec import SolverSpec
 
 
 def devices_for(chunk: int):
-    """The devices a chunk is sharded over, and the compiled batch size: `chunk` rounded
-    up to a multiple of the device count, and at least 2 rows per device (XLA compiles a
-    batch of one row as a different, unbatched program whose rounding differs; from 2
-    rows on, every row's result is the same bits whatever the batch size)."""
+    """The devices a chunk is sharded over, and the compiled batch size.
+
+    The batch size is `chunk` rounded up to a multiple of the device count, and at least 2
+    rows per device (XLA compiles a batch of one row as a different, unbatched program
+    whose rounding differs; from 2 rows on, every row's result is the same bits whatever
+    the batch size).
+
+    Args:
+        chunk: the requested chunk size (rows).
+
+    Returns:
+        (devices, size): the local JAX devices (a tuple) and the compiled batch size.
+    """
     devices = tuple(jax.local_devices())
     n = len(devices)
     return devices, max(-(-chunk // n) * n, 2 * n)
@@ -27,9 +36,7 @@ _RUNNERS: dict = {}
 
 
 def batch_runner(solver: SolverSpec, devices: tuple):
-    """A function (params, scenario) -> (status, summary, stats) as numpy arrays, for
-    `solver` (a `SolverSpec`, or any hashable object whose `config()` gives the
-    `SolverConfig`) on `devices` (a tuple of JAX devices); cached per (solver, devices).
+    """A function that runs a batch on the given devices; cached per (solver, devices).
 
     One device: `simulate_batch` on the whole batch.  N devices: the batch (a multiple of
     N rows) is split into N contiguous sub-batches, each run by `simulate_batch` on its
@@ -38,7 +45,16 @@ def batch_runner(solver: SolverSpec, devices: tuple):
     no step-by-step synchronisation between devices, and the same bits as one device.
     (A batch sharded with `NamedSharding` under one `jit` works too, but its vmapped
     while loop all-reduces its stop condition every step, which on XLA:CPU serialises the
-    devices; `shard_map` fails inside lineax's root finder.)"""
+    devices; `shard_map` fails inside lineax's root finder.)
+
+    Args:
+        solver: a `SolverSpec`, or any hashable object whose `config()` gives the
+            `SolverConfig`.
+        devices: a tuple of JAX devices.
+
+    Returns:
+        A function (params, scenario) -> (status, summary, stats) as numpy arrays.
+    """
     key = (solver, devices)
     if key in _RUNNERS:
         return _RUNNERS[key]

@@ -14,10 +14,19 @@ from ._spec import SweepSpec, base_inputs
 
 
 def run_chunk(spec: SweepSpec, indices, *, chunk: int | None = None, base=None) -> dict:
-    """Simulate the samples `indices` as one padded batch of `chunk` rows (default: the
-    spec's chunk, rounded up to a multiple of the device count).  Returns columns
-    (numpy arrays, one row per sample): sample, the dispersed fields, status,
-    status_name, slack, error, the summary (SI; `SUMMARY_UNITS`) and step counts."""
+    """Simulate samples as one padded batch.
+
+    Args:
+        spec: the `SweepSpec`.
+        indices: the sample indices.
+        chunk: rows of the batch (default: the spec's chunk), at least len(indices),
+            rounded up by `devices_for`.
+        base: the spec's `base_inputs` (computed if None).
+
+    Returns:
+        Columns (numpy arrays, one row per sample): sample, the dispersed fields, status,
+        status_name, slack, error, the summary (SI; `SUMMARY_UNITS`) and step counts.
+    """
     indices = _indices(indices)
     devices, size = devices_for(max(len(indices), spec.chunk if chunk is None else chunk))
     batch = make_batch(spec, indices, size, base)
@@ -53,8 +62,21 @@ def _columns(batch: Batch, status, summary, stats) -> dict:
 def run_samples(
     spec: SweepSpec, indices=None, *, chunk: int | None = None, progress: bool = False
 ) -> dict:
-    """Simulate samples (default: all `spec.samples`) in chunks, in memory (no store).
-    Returns the concatenated columns of `run_chunk`."""
+    """Simulate samples in chunks, in memory (no store).
+
+    Args:
+        spec: the `SweepSpec`.
+        indices: the sample indices (default: all `spec.samples`).
+        chunk: samples per batch (default: the spec's chunk).
+        progress: report progress.
+
+    Returns:
+        The concatenated columns of `run_chunk`.
+
+    Raises:
+        ChunkMemoryError: the chunk needs more memory than is available
+            (`check_chunk_memory`).
+    """
     indices = np.arange(spec.samples) if indices is None else _indices(indices)
     chunk = spec.chunk if chunk is None else chunk
     check_chunk_memory(chunk, spec.solver)

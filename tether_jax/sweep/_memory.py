@@ -28,7 +28,14 @@ class ChunkMemoryError(SweepSpecError):
 
 
 def solver_stages(solver: SolverSpec) -> int:
-    """Number of stages of the Runge-Kutta method (Dopri8: 14, Dopri5 and Tsit5: 7)."""
+    """Number of stages of the Runge-Kutta method (Dopri8: 14, Dopri5 and Tsit5: 7).
+
+    Args:
+        solver: the `SolverSpec`.
+
+    Returns:
+        The number of stages (from the solver's Butcher tableau).
+    """
     return len(solver.config().solver.tableau.c) + 1
 
 
@@ -47,8 +54,8 @@ def estimate_sample_bytes(solver: SolverSpec) -> int:
 
     The sum is multiplied by `MEMORY_SAFETY_FACTOR`.  Against XLA:CPU's own buffer
     assignment (`compiled.memory_analysis()`: temporaries + arguments + outputs, per
-    extra member of a dopri8 batch) it is 2.5-3x too large (the comparison is
-    tests/test_sweep_cluster.py::test_memory_estimate_and_ordinary_chunks).
+    extra member of a dopri8 batch) it errs on the large side; the measured ratio is
+    checked by tests/test_sweep_cluster.py::test_memory_estimate_and_ordinary_chunks.
 
     Args:
         solver: the sweep's solver settings (its stages and n_save).
@@ -87,8 +94,14 @@ def _cgroup_headroom() -> int | None:
 
 
 def available_memory() -> tuple[int, str]:
-    """(bytes, where the number comes from): MemAvailable of /proc/meminfo, else the
-    physical memory (sysconf), capped by what a cgroup v2 limit leaves."""
+    """The memory available to a chunk.
+
+    MemAvailable of /proc/meminfo, else the physical memory (sysconf), capped by what a
+    cgroup v2 limit leaves.
+
+    Returns:
+        (bytes, where the number comes from).
+    """
     avail, source = _meminfo("MemAvailable"), "MemAvailable"
     if avail is None:
         avail = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
@@ -117,10 +130,23 @@ def check_chunk_memory(
     fraction: float = MEMORY_FRACTION,
     where: str = "",
 ) -> int:
-    """Raise `ChunkMemoryError` when a chunk of `rows` members (the padded batch; default
-    `devices_for(chunk)`) would need more than `fraction` of the available memory
-    (default `available_memory()`) by `estimate_sample_bytes`.  Returns the estimate
-    [bytes].  `where` names the machine in the message (e.g. a Dask worker)."""
+    """Refuse a chunk that would need more memory than is available.
+
+    Args:
+        chunk: the chunk size.
+        solver: the `SolverSpec` (for `estimate_sample_bytes`).
+        rows: members of the padded batch (default `devices_for(chunk)`).
+        available: (bytes, source) (default `available_memory()`).
+        fraction: the share of the available memory a chunk may use.
+        where: names the machine in the message (e.g. a Dask worker).
+
+    Returns:
+        The estimate [bytes].
+
+    Raises:
+        ChunkMemoryError: rows x `estimate_sample_bytes` exceeds `fraction` of the
+            available memory.
+    """
     rows = devices_for(chunk)[1] if rows is None else rows
     per = estimate_sample_bytes(solver)
     avail, source = available_memory() if available is None else available

@@ -26,7 +26,14 @@ def _uniforms(seed: int, field_name: str, indices: np.ndarray) -> np.ndarray:
 
 
 def grid_size(spec: SweepSpec) -> int:
-    """Number of points of the Cartesian product of the grid fields (1 if none)."""
+    """Number of points of the Cartesian product of the grid fields.
+
+    Args:
+        spec: the `SweepSpec`.
+
+    Returns:
+        The number of grid points (1 if no grid field).
+    """
     return int(
         np.prod(
             [len(d.points()) for d in spec.dispersions.values() if isinstance(d, Grid)],
@@ -36,7 +43,21 @@ def grid_size(spec: SweepSpec) -> int:
 
 
 def draw(spec: SweepSpec, indices) -> dict[str, np.ndarray]:
-    """The draws x (before `mode`) of each dispersed field for the given sample indices."""
+    """The draws x (before `mode`) of each dispersed field for the given sample indices.
+
+    Grid fields cycle through their points (the last grid field fastest); the others draw
+    a quantile of a uniform that depends only on (seed, index, field).
+
+    Args:
+        spec: the `SweepSpec`.
+        indices: the sample indices.
+
+    Returns:
+        {field: (n,) draws}, in the order of `spec.dispersions`.
+
+    Raises:
+        ValueError: a negative index.
+    """
     indices = _indices(indices)
     out = {}
     grids = [(k, d.points()) for k, d in spec.dispersions.items() if isinstance(d, Grid)]
@@ -52,7 +73,19 @@ def draw(spec: SweepSpec, indices) -> dict[str, np.ndarray]:
 
 
 def sample_values(spec: SweepSpec, indices, base=None) -> dict[str, np.ndarray]:
-    """The values each dispersed field takes (after `mode`, SI) for the sample indices."""
+    """The values each dispersed field takes (after `mode`) for the sample indices.
+
+    Args:
+        spec: the `SweepSpec`.
+        indices: the sample indices.
+        base: the spec's `base_inputs` (computed if None).
+
+    Returns:
+        {field: (n,) values} (SI).
+
+    Raises:
+        ValueError: a negative index.
+    """
     base = base_inputs(spec) if base is None else base
     x = draw(spec, indices)
     out = {}
@@ -69,7 +102,18 @@ def _indices(indices) -> np.ndarray:
 
 
 def sample_inputs(spec: SweepSpec, index: int) -> tuple[Params, Scenario]:
-    """(params, scenario) of one sample, as `simulate` takes them (validated)."""
+    """The inputs of one sample, as `simulate` takes them (validated).
+
+    Args:
+        spec: the `SweepSpec`.
+        index: the sample index.
+
+    Returns:
+        (params, scenario).
+
+    Raises:
+        ValueError: the sample's values fail validation (or a negative index).
+    """
     base = base_inputs(spec)
     values = sample_values(spec, [index], base)
     inputs = base
@@ -81,8 +125,16 @@ def sample_inputs(spec: SweepSpec, index: int) -> tuple[Params, Scenario]:
 
 @dataclass
 class Batch:
-    """A padded chunk: batched (params, scenario) with a leading axis of size `size`;
-    the first `n` rows are the samples `indices`, the rest padding."""
+    """A padded chunk: batched (params, scenario) with a leading axis of size `size`.
+
+    Attributes:
+        indices: (n,) the sample indices of the first `n` rows.
+        values: {field: (n,) values} of the dispersed fields (SI).
+        inputs: the batched (params, scenario); rows n.. are padding.
+        invalid: {row: validation message} of the rows replaced by a valid row.
+        n: the number of samples.
+        size: the number of rows.
+    """
 
     indices: np.ndarray
     values: dict[str, np.ndarray]
@@ -93,8 +145,23 @@ class Batch:
 
 
 def make_batch(spec: SweepSpec, indices, size: int | None = None, base=None) -> Batch:
-    """Batched inputs for the sample `indices`, padded to `size` rows.  Rows whose values
-    fail validation are replaced by a valid row (and listed in `invalid`)."""
+    """Batched inputs for the sample indices, padded.
+
+    Rows whose values fail validation are replaced by a valid row (and listed in
+    `invalid`); padding rows repeat a valid row.
+
+    Args:
+        spec: the `SweepSpec`.
+        indices: the sample indices.
+        size: rows of the batch (default len(indices)).
+        base: the spec's `base_inputs` (computed if None).
+
+    Returns:
+        The `Batch`.
+
+    Raises:
+        ValueError: not 1 <= len(indices) <= size, or a negative index.
+    """
     indices = _indices(indices)
     n = len(indices)
     size = n if size is None else size

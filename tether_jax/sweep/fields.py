@@ -25,8 +25,14 @@ _ROOTS = {
 
 @dataclass(frozen=True)
 class Target:
-    """A resolved field path: which tree ("params" or "scenario"), the attribute chain,
-    and the index into q0/qd0 (None for scalar fields)."""
+    """A resolved field path (build with `resolve_field`).
+
+    Attributes:
+        path: the field path, as given.
+        root: which tree: "params" or "scenario".
+        attrs: the attribute chain from the root.
+        index: the index into q0/qd0 (None for scalar fields).
+    """
 
     path: str
     root: str
@@ -34,17 +40,42 @@ class Target:
     index: int | None = None
 
     def node(self, inputs):
+        """The node the attribute chain reaches (q0/qd0 whole for an indexed field).
+
+        Args:
+            inputs: (params, scenario).
+
+        Returns:
+            The node.
+        """
         obj = inputs[0] if self.root == "params" else inputs[1]
         for a in self.attrs:
             obj = getattr(obj, a)
         return obj
 
     def get(self, inputs) -> np.ndarray:
+        """The field's value (of every row of a batch).
+
+        Args:
+            inputs: (params, scenario), possibly batched.
+
+        Returns:
+            The value as a numpy array.
+        """
         v = np.asarray(self.node(inputs))
         return v[..., self.index] if self.index is not None else v
 
     def set(self, inputs, value, rows=None):
-        """A copy of `inputs` with this field set to `value` (rows of a batch, or all)."""
+        """A copy of the inputs with this field set.
+
+        Args:
+            inputs: (params, scenario), possibly batched.
+            value: the value(s) to set (SI).
+            rows: rows of a batch to set (None: all).
+
+        Returns:
+            The new (params, scenario), the field as float64 numpy arrays.
+        """
 
         def replace(a):
             a = np.array(a, dtype=np.float64, copy=True)
@@ -64,7 +95,19 @@ def _fields_of(obj) -> list[str]:
 
 
 def resolve_field(path: str, inputs) -> Target:
-    """Resolve a field path (see the module docstring) against (params, scenario)."""
+    """Resolve a field path (see the module docstring) against (params, scenario).
+
+    Args:
+        path: e.g. "params.m_s", "q0.alpha", "schedule.law.K_B1".
+        inputs: (params, scenario) whose structure the path is resolved in.
+
+    Returns:
+        The `Target`.
+
+    Raises:
+        SweepSpecError: an empty or unknown path, a path that names a structure, a static
+            field, or a field that is not a real scalar.
+    """
     if not isinstance(path, str) or not path:
         raise SweepSpecError(f"field names must be non-empty strings, got {path!r}")
     head, *rest = path.split(".")
