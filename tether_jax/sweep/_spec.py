@@ -24,8 +24,18 @@ from .fields import Target, resolve_field
 
 @dataclass(frozen=True, kw_only=True)
 class SolverSpec:
-    """Integrator settings for every sample (see `tether_jax.SolverConfig`).  n_save only
-    sets the grid used for the mean tension below 3 km (histories are not stored)."""
+    """Integrator settings for every sample (see `tether_jax.SolverConfig`).
+
+    Attributes:
+        name: the solver, one of `SOLVERS`.
+        rtol: relative tolerance (> 0).
+        atol: absolute tolerance (> 0).
+        max_steps: the step limit (>= 1).
+        n_save: only sets the grid used for the mean tension below 3 km (histories are
+            not stored); >= 2.
+        t1_factor: the solve integrates to t1_factor times the schedule's nominal angle
+            (> 0).
+    """
 
     name: str = "dopri8"
     rtol: float = 1e-6
@@ -35,6 +45,14 @@ class SolverSpec:
     t1_factor: float = 1.3
 
     def check(self, where="solver"):
+        """Validate (and normalize the numbers of) these settings in place.
+
+        Args:
+            where: prefix of the error messages.
+
+        Raises:
+            SweepSpecError: an unknown solver name or a number out of range.
+        """
         if self.name not in SOLVERS:
             raise SweepSpecError(
                 f"{where}: name must be one of {', '.join(SOLVERS)}, got {self.name!r}"
@@ -50,7 +68,11 @@ class SolverSpec:
         object.__setattr__(self, "n_save", _integer(where, "n_save", self.n_save, minimum=2))
 
     def config(self) -> SolverConfig:
-        """The `SolverConfig` of these settings (the solver by its name in `SOLVERS`)."""
+        """The `SolverConfig` of these settings (the solver by its name in `SOLVERS`).
+
+        Returns:
+            The `SolverConfig`.
+        """
         return SolverConfig(
             solver=self.name,
             rtol=self.rtol,
@@ -61,6 +83,7 @@ class SolverSpec:
         )
 
     def to_dict(self) -> dict:
+        """The settings as a plain dict (the spec's [solver] table)."""
         return dataclasses.asdict(self)
 
 
@@ -129,6 +152,7 @@ class SweepSpec:
 
     # ---- serialization ---------------------------------------------------------------
     def to_dict(self) -> dict:
+        """The spec as a plain, JSON-ready dict (the keys of a TOML spec)."""
         return {
             "scenario": self.scenario,
             "samples": self.samples,
@@ -141,19 +165,35 @@ class SweepSpec:
         }
 
     def identity(self) -> dict:
-        """What defines the samples and their results: everything but samples and chunk."""
+        """What defines the samples and their results: everything but samples and chunk.
+
+        Returns:
+            `to_dict()` without "samples" and "chunk".
+        """
         d = self.to_dict()
         del d["samples"], d["chunk"]
         return d
 
     @property
     def spec_hash(self) -> str:
+        """The SHA-256 (hex) of the compact JSON of `identity()`."""
         blob = json.dumps(self.identity(), separators=(",", ":"), allow_nan=False)
         return hashlib.sha256(blob.encode()).hexdigest()
 
     @classmethod
     def from_dict(cls, d: Mapping, source: str = "spec") -> SweepSpec:
-        """From a TOML/JSON table.  Errors are prefixed by `source` (e.g. the file name)."""
+        """A spec from a TOML/JSON table.
+
+        Args:
+            d: the table.
+            source: prefix of the error messages (e.g. the file name).
+
+        Returns:
+            The validated `SweepSpec`.
+
+        Raises:
+            SweepSpecError: the table is invalid.
+        """
         try:
             return cls._from_dict(d)
         except SweepSpecError as e:
@@ -222,7 +262,18 @@ def _flatten(table, where, leaf, prefix="") -> dict:
 
 
 def load_spec(path) -> SweepSpec:
-    """Read and validate a TOML sweep spec; `SweepSpecError` names the file and problem."""
+    """Read and validate a TOML sweep spec.
+
+    Args:
+        path: the TOML file.
+
+    Returns:
+        The `SweepSpec`.
+
+    Raises:
+        SweepSpecError: naming the file and the problem (missing, unreadable, malformed
+            TOML, invalid spec).
+    """
     path = Path(path)
     try:
         text = path.read_bytes().decode("utf-8")
@@ -248,7 +299,17 @@ def _preset(scenario: str, options: Mapping) -> tuple[Params, Scenario]:
 
 
 def base_inputs(spec: SweepSpec) -> tuple[Params, Scenario]:
-    """(params, scenario) of the preset after `set`, with numpy float64 leaves."""
+    """The inputs of the spec's preset after `set`.
+
+    Args:
+        spec: the `SweepSpec`.
+
+    Returns:
+        (params, scenario) with numpy float64 leaves.
+
+    Raises:
+        SweepSpecError: invalid options or `set` paths.
+    """
     inputs = _preset(spec.scenario, spec.options)
     for path, v in spec.set.items():
         inputs = resolve_field(path, inputs).set(inputs, v)
@@ -271,7 +332,19 @@ def _check_reachable(path: str, d: Distribution, target: Target, preset) -> None
 def with_overrides(
     spec: SweepSpec, *, samples: int | None = None, chunk: int | None = None
 ) -> SweepSpec:
-    """`spec` with `samples`/`chunk` replaced where given (validated)."""
+    """A spec with samples / chunk replaced where given (validated).
+
+    Args:
+        spec: the `SweepSpec`.
+        samples: the new sample count, or None.
+        chunk: the new chunk size, or None.
+
+    Returns:
+        The new `SweepSpec` (`spec` itself when nothing is given).
+
+    Raises:
+        SweepSpecError: an invalid value (marked as a command-line override).
+    """
     changes = {k: v for k, v in (("samples", samples), ("chunk", chunk)) if v is not None}
     if not changes:
         return spec

@@ -42,8 +42,7 @@ def evaluate(
     """Forward Monte Carlo of a spec's cases with the tuned values set.
 
     Through `sweep.run_samples`: the paper's hard clip and switch-on, and the default
-    solver and tolerances of `sweep.SolverSpec()` (defined in `SolverConfig`,
-    tether_jax/solve/_solvers.py).
+    solver and tolerances of `sweep.SolverSpec()` (its field defaults).
 
     Args:
         spec: a `SweepSpec` or the path of a TOML spec.
