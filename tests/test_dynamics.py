@@ -128,3 +128,55 @@ def test_end_strains_match_strain_field():
 
     assert float(eps0) == pytest.approx(eps(0.0), rel=1e-12)
     assert float(eps1) == pytest.approx(eps(1.0), rel=1e-12)
+
+
+# ---- the structured acceleration solve ------------------------------------------------
+
+
+def _arrow_states(name, options, n, rng):
+    p = tj.paper_params()
+    sc = tj.get_scenario(name, options=options)
+    sys_ = model.System(p, sc.control, sc.schedule, sc.options)
+    for _ in range(n):
+        y = np.array(model.initial_state(sc.q0, sc.qd0))
+        y[:8] += rng.normal(0, [0.3, 0.1, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-4])
+        y[8:16] = rng.normal(0, 0.1, 8)
+        y[16] = rng.uniform(np.log(250 / 1e5), np.log(0.9))
+        yield sys_, float(rng.uniform(0, 10)), jnp.asarray(y)
+
+
+@pytest.mark.parametrize(
+    "name, options",
+    [
+        ("fig4", tj.ModelOptions()),
+        ("fig4", tj.ModelOptions.printed()),
+        ("fig2", tj.ModelOptions(kelvin_voigt=True)),
+        ("fig3", tj.ModelOptions(tether_drag=True)),
+    ],
+)
+def test_mass_matrix_is_an_arrow_and_its_solve_is_exact(name, options):
+    """The mass matrix of A1-A8 has exactly the arrow structure `ARROW_ROWS` (rigid
+    columns dense, unit transverse diagonal, a 2x2 longitudinal block, alpha <-> B and
+    gamma <-> A couplings), also with a state-dependent schedule (eta'' through alpha''
+    and gamma''); the 4-tangent assembly equals the 8-tangent one and the Schur solve
+    the dense LAPACK one."""
+    from tether_jax.model import _linalg as la
+
+    rng = np.random.default_rng(3)
+    mask = np.zeros((8, 8), bool)
+    for c, rows in enumerate(la.ARROW_ROWS):
+        mask[list(rows), c] = True
+    for sys_, th, y in _arrow_states(name, options, 8, rng):
+        q, qd, eta = model.unpack(y)
+        ctx = model.context(sys_, th, q, qd, eta)
+        forces = jnp.asarray(rng.normal(0, 1e-3, 8))
+        r = model.acceleration_residual(sys_, th, q, qd, eta, ctx, forces)
+        M, r0 = la.mass_and_bias(r)
+        Ma, r0a = la.mass_and_bias_arrow(r)
+        M = np.asarray(M)
+        assert np.all(M[~mask] == 0.0)
+        np.testing.assert_array_equal(np.asarray(Ma), M)
+        np.testing.assert_array_equal(np.asarray(r0a), np.asarray(r0))
+        x_ref = np.linalg.solve(M, -np.asarray(r0))
+        x = np.asarray(la.solve_arrow(Ma, -r0a))
+        np.testing.assert_allclose(x, x_ref, rtol=1e-11, atol=1e-12 * np.max(np.abs(x_ref)))

@@ -46,10 +46,14 @@ from ._equations import (
 )
 from ._full import FullModel
 from ._linalg import (
+    ARROW_ROWS,
     implicit_solution,
     lu_solve_unrolled,
     lu_unrolled,
     mass_and_bias,
+    mass_and_bias_arrow,
+    solve_affine_arrow,
+    solve_arrow,
     solve_unrolled,
 )
 from ._longitudinal import AbstractLongitudinalModel
@@ -120,6 +124,7 @@ from .scenarios import SCENARIOS, Scenario, get_scenario
 from .schedules import AbstractSchedule
 
 __all__ = [
+    "ARROW_ROWS",
     "A1",
     "A2",
     "ALPHA",
@@ -184,6 +189,7 @@ __all__ = [
     "lu_solve_unrolled",
     "lu_unrolled",
     "mass_and_bias",
+    "mass_and_bias_arrow",
     "measurements",
     "model_for",
     "nd_groups",
@@ -204,6 +210,8 @@ __all__ = [
     "schedules",
     "slack_measure",
     "solve_accelerations",
+    "solve_affine_arrow",
+    "solve_arrow",
     "solve_unrolled",
     "state_and_thrusts",
     "strain_envelope",

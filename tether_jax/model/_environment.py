@@ -47,7 +47,10 @@ _W = 0.5 * _GL_WEIGHTS
 def atmospheric_density(altitude_m):
     """Density [kg/m^3] at geometric altitude [m] (Vallado's exponential model)."""
     h_km = jnp.asarray(altitude_m) / 1e3
-    idx = jnp.clip(jnp.searchsorted(jnp.asarray(_H0_KM), h_km, side="right") - 1, 0, None)
+    # compare_all: one vectorized comparison with the 28 nodes, not a sequential search
+    nodes = jnp.asarray(_H0_KM)
+    idx = jnp.searchsorted(nodes, h_km, side="right", method="compare_all")
+    idx = jnp.clip(idx - 1, 0, None)
     h0 = jnp.asarray(_H0_KM)[idx]
     return jnp.asarray(_RHO0)[idx] * jnp.exp(-(h_km - h0) / jnp.asarray(_SCALE_KM)[idx])
 

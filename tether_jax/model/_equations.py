@@ -5,7 +5,8 @@ Generalized coordinates (paper's order):
 with primes denoting d/dtheta (theta = true anomaly).  The eight equations are
 linear in q'' (and in eta''); `residual` evaluates LHS - RHS for given q'' and eta'',
 and `solve_accelerations` assembles the mass matrix by forward-mode differentiation
-of that affine map and solves it by unrolled Gaussian elimination.
+of that affine map (4 tangents: it has the arrow structure of `_linalg.ARROW_ROWS`) and
+solves it by its Schur complement.
 
 Row scalings are the paper's: A1, A2, A7 divided by m_s L^2 thetadot^2, A3-A6 by
 rho_t L^3 thetadot^2, and A8 = (C1-equation - C2-equation) / nu.  See docs/model.md
@@ -20,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._linalg import mass_and_bias, solve_unrolled
+from ._linalg import solve_affine_arrow
 from ._options import ModelOptions
 from ._params import K_CONST, NDGroups
 from ._state import A1, A2, B1, B2, C1, C2
@@ -202,8 +203,7 @@ def solve_accelerations(q, qd, eta_p, nd: NDGroups, forces, opt: ModelOptions, e
     def r(qdd):
         return residual(qdd, eta_pp, q, qd, eta_p, nd, forces, opt)
 
-    M, r0 = mass_and_bias(r, dtype=q.dtype)
-    return solve_unrolled(M, -r0)
+    return solve_affine_arrow(r, dtype=q.dtype)[0]
 
 
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(24)

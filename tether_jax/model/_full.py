@@ -9,7 +9,7 @@ import jax.numpy as jnp
 
 from ._control import control_forces
 from ._environment import aerodynamic_forces
-from ._linalg import implicit_solution, mass_and_bias, solve_unrolled
+from ._linalg import implicit_solution, solve_affine_arrow, solve_arrow
 from ._longitudinal import AbstractLongitudinalModel
 from ._state import TIME, unpack
 from ._system import System, acceleration_residual, apply_limit, context, kelvin_voigt, raw_thrusts
@@ -30,7 +30,8 @@ def vector_field_and_thrusts(theta, y, sys: System, implicit: bool = True):
     forces = forces + aerodynamic_forces(p, ctx.orbit, theta, q, qd, ctx.eta_p, ctx.L, opt)  # P
     forces = forces - kelvin_voigt(sys, ctx, q, qd)
     args = (sys, theta, q, qd, eta, ctx, forces)
-    qdd = implicit_solution((_solve_qdd, _qdd_residual), args) if implicit else _solve_qdd(args)[0]
+    fns = (_solve_qdd, _qdd_residual, solve_arrow)
+    qdd = implicit_solution(fns, args) if implicit else _solve_qdd(args)[0]
     dt_dtheta = 1.0 / ctx.orbit.thetadot
     f = jnp.concatenate([qd, qdd, jnp.stack([ctx.eta_p, dt_dtheta]), jnp.abs(T) * dt_dtheta])
     return f, T
@@ -42,9 +43,10 @@ def _qdd_residual(qdd, args):
 
 
 def _solve_qdd(args):
-    """(q'', M): A1-A8 are affine in q'', r = M q'' + r0 (M assembled by forward mode)."""
-    M, r0 = mass_and_bias(lambda x: _qdd_residual(x, args), dtype=args[2].dtype)
-    return solve_unrolled(M, -r0), M
+    """(q'', M): A1-A8 are affine in q'', r = M q'' + r0, with M of the arrow structure
+    of `ARROW_ROWS` (assembled by 4 forward-mode tangents, solved by its Schur
+    complement: `solve_affine_arrow`)."""
+    return solve_affine_arrow(lambda x: _qdd_residual(x, args), dtype=args[2].dtype)
 
 
 class FullModel(AbstractLongitudinalModel):

@@ -65,13 +65,101 @@ def mass_and_bias(affine_residual, n: int = 8, dtype=jnp.float64):
     return M, r0
 
 
+# ---- the mass matrix of A1-A8 and its structure ----------------------------------------
+#
+# In q = (alpha, gamma, A1, A2, B1, B2, C1, C2) the mass matrix of A1-A8 is an arrow:
+# every row has entries in the rigid columns (alpha'', gamma''; also through eta'' of a
+# state-dependent schedule), the transverse rows have a unit diagonal and nothing else,
+# the C rows a 2x2 block, and the rigid rows couple to the transverse columns only
+# (alpha to B1, B2; gamma to A1, A2): the `residual` has no other second derivatives
+# (docs/model.md).  Nonzero rows per column:
+ARROW_ROWS = (
+    range(8),
+    range(8),
+    (1, 2),
+    (1, 3),
+    (0, 4),
+    (0, 5),
+    (6, 7),
+    (6, 7),
+)
+# columns with disjoint rows share one forward-mode tangent: 4 passes instead of 8
+ARROW_COLORS = ((0,), (1,), (2, 4, 6), (3, 5, 7))
+
+
+def mass_and_bias_arrow(affine_residual, dtype=jnp.float64):
+    """(M, r0) of the affine residual of A1-A8, r(x) = M x + r0, with M of the arrow
+    structure (`ARROW_ROWS`), by 4 forward-mode tangents (`ARROW_COLORS`) instead of 8."""
+    n = 8
+    seeds = jnp.zeros((len(ARROW_COLORS), n), dtype)
+    for k, cols in enumerate(ARROW_COLORS):
+        seeds = seeds.at[k, list(cols)].set(1.0)
+    zeros = jnp.zeros((n,), dtype)
+    r0, lin = jax.linearize(affine_residual, zeros)
+    D = jax.vmap(lin)(seeds)  # (colors, rows): each row's sum over its color's columns
+    M = jnp.zeros((n, n), dtype)
+    for k, cols in enumerate(ARROW_COLORS):
+        for c in cols:
+            rows = list(ARROW_ROWS[c])
+            M = M.at[rows, c].set(D[k, rows])
+    return M, r0
+
+
+def solve_arrow(M, b):
+    """Solve M x = b for the arrow-structured mass matrix of A1-A8 (`ARROW_ROWS`): the
+    transverse and longitudinal blocks are eliminated into a 2x2 system for the rigid
+    accelerations (Schur complement), then back-substituted: ~80 flops instead of the
+    ~400 of the dense elimination, the same numbers to rounding."""
+    m = [[M[i, j] for j in range(8)] for i in range(8)]
+    # longitudinal 2x2 block (rows/cols 6, 7), inverted explicitly (det bounded away from 0)
+    det_c = m[6][6] * m[7][7] - m[6][7] * m[7][6]
+    ic = ((m[7][7] / det_c, -m[6][7] / det_c), (-m[7][6] / det_c, m[6][6] / det_c))
+
+    def c_solve(v6, v7):
+        return ic[0][0] * v6 + ic[0][1] * v7, ic[1][0] * v6 + ic[1][1] * v7
+
+    # D^-1 of b and of the rigid columns (u = D^-1 L), per block row
+    tb = {i: b[i] / m[i][i] for i in (2, 3, 4, 5)}
+    ta = {i: m[i][0] / m[i][i] for i in (2, 3, 4, 5)}
+    tg = {i: m[i][1] / m[i][i] for i in (2, 3, 4, 5)}
+    cb6, cb7 = c_solve(b[6], b[7])
+    ca6, ca7 = c_solve(m[6][0], m[7][0])
+    cg6, cg7 = c_solve(m[6][1], m[7][1])
+    tb.update({6: cb6, 7: cb7})
+    ta.update({6: ca6, 7: ca7})
+    tg.update({6: cg6, 7: cg7})
+    # Schur complement in the rigid rows (alpha couples to B1, B2; gamma to A1, A2)
+    s00 = m[0][0] - m[0][4] * ta[4] - m[0][5] * ta[5]
+    s01 = m[0][1] - m[0][4] * tg[4] - m[0][5] * tg[5]
+    s10 = m[1][0] - m[1][2] * ta[2] - m[1][3] * ta[3]
+    s11 = m[1][1] - m[1][2] * tg[2] - m[1][3] * tg[3]
+    r0_ = b[0] - m[0][4] * tb[4] - m[0][5] * tb[5]
+    r1_ = b[1] - m[1][2] * tb[2] - m[1][3] * tb[3]
+    det_r = s00 * s11 - s01 * s10
+    x0 = (s11 * r0_ - s01 * r1_) / det_r
+    x1 = (s00 * r1_ - s10 * r0_) / det_r
+    rest = [tb[i] - ta[i] * x0 - tg[i] * x1 for i in range(2, 8)]
+    return jnp.stack([x0, x1, *rest])
+
+
+def solve_affine_arrow(affine_residual, dtype=jnp.float64):
+    """(x, M): the root of the affine residual of A1-A8, r(x) = M x + r0 = 0, with M
+    assembled by `mass_and_bias_arrow` and solved by `solve_arrow`.  The barrier keeps
+    XLA from fusing the assembly into every operation of the solve (each would recompute
+    the residual's terms: 1.2-1.7x slower, benchmarks/profile_step.py)."""
+    M, r0 = mass_and_bias_arrow(affine_residual, dtype=dtype)
+    M, r0 = jax.lax.optimization_barrier((M, r0))
+    return solve_arrow(M, -r0), M
+
+
 @eqx.filter_custom_jvp
 def implicit_solution(fns, args):
     """z = solve(args)[0], the root of residual(z, args) = 0 (n = 8 unknowns), with its
     derivative by the implicit function theorem: dz = -(dr/dz)^-1 (dr/dargs) dargs.
 
-    fns = (solve, residual), module-level functions: solve(args) -> (z, J) with J the
-    Jacobian dr/dz at z (or None: then it is formed by forward mode at z).  One JVP of
+    fns = (solve, residual[, linear_solve]), module-level functions: solve(args) -> (z, J)
+    with J the Jacobian dr/dz at z (or None: then it is formed by forward mode at z), and
+    linear_solve(J, v) the solve with J (default: the dense `solve_unrolled`).  One JVP of
     the residual at the solution and one solve with J, instead of differentiating
     through the forward-mode assembly and the elimination: about 10x cheaper to
     backpropagate, much smaller to compile, and exact for an affine residual (the
@@ -83,7 +171,8 @@ def implicit_solution(fns, args):
 @implicit_solution.def_jvp
 def _implicit_solution_jvp(primals, tangents):
     (fns, args), (_, t_args) = primals, tangents
-    solve, residual = fns
+    solve, residual = fns[:2]
+    linear_solve = fns[2] if len(fns) > 2 else solve_unrolled
     z, J = solve(args)
     if J is None:
         J = jax.jacfwd(residual)(z, args)
@@ -91,4 +180,4 @@ def _implicit_solution_jvp(primals, tangents):
     diff, rest = eqx.partition(args, is_perturbed)
     t_diff, _ = eqx.partition(t_args, is_perturbed, is_leaf=lambda x: x is None)
     _, t_r = jax.jvp(lambda d: residual(z, eqx.combine(d, rest)), (diff,), (t_diff,))
-    return z, solve_unrolled(J, -t_r)
+    return z, linear_solve(J, -t_r)
