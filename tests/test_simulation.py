@@ -281,3 +281,52 @@ def test_batches_and_stacks_are_checked_with_clear_errors(to_30km):
         tj.simulate_batch(to_30km, sc)
     with pytest.raises(TypeError, match="SolverConfig"):
         tj.simulate(to_30km, sc, config="fast")
+
+
+def test_looped_runge_kutta_step_equals_diffrax_step_to_rounding():
+    """The package's Dopri8/Tsit5/Dopri5 (`solve.LoopedDopri8`, ...) take diffrax's
+    step with the stage combination as one loop of elementwise sums (no transposes under
+    vmap): the same step to rounding, and the same dense output."""
+    from tether_jax import model
+    from tether_jax.solve import LoopedDopri5, LoopedDopri8, LoopedTsit5
+
+    p = tj.paper_params()
+    sc = tj.get_scenario("fig4")
+    sys_ = model.System(p, sc.control, sc.schedule, sc.options)
+    y0 = model.initial_state(sc.q0, sc.qd0)
+    term = diffrax.ODETerm(model.vector_field)
+    for ref, new in (
+        (diffrax.Dopri8(), LoopedDopri8()),
+        (diffrax.Tsit5(), LoopedTsit5()),
+        (diffrax.Dopri5(), LoopedDopri5()),
+    ):
+        y_r, e_r, d_r, s_r, _ = ref.step(
+            term, 0.0, 0.01, y0, sys_, ref.init(term, 0.0, 0.01, y0, sys_), False
+        )
+        y_n, e_n, d_n, s_n, _ = new.step(
+            term, 0.0, 0.01, y0, sys_, new.init(term, 0.0, 0.01, y0, sys_), False
+        )
+        np.testing.assert_allclose(np.asarray(y_n), np.asarray(y_r), rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(np.asarray(e_n), np.asarray(e_r), rtol=0, atol=1e-14)
+        np.testing.assert_allclose(np.asarray(d_n["k"]), np.asarray(d_r["k"]), rtol=0, atol=1e-14)
+        np.testing.assert_allclose(np.asarray(s_n[1]), np.asarray(s_r[1]), rtol=1e-12, atol=1e-13)
+
+
+def test_differentiated_solves_take_diffrax_steps():
+    """Forward solves take the looped steps (`SOLVERS`); the differentiable solve takes
+    diffrax's own step of the same tableau (`GRAD_SOLVERS`), also when handed a looped
+    solver: reverse mode recomputes steps, and the looped step's recomputation is not bit
+    for bit its forward pass (`as_solver`'s note; tests/test_tuning.py checks the
+    gradients against finite differences)."""
+    from tether_jax import tuning
+    from tether_jax.solve import GRAD_SOLVERS, SOLVERS, LoopedDopri8, SolverConfig
+
+    assert type(SolverConfig().solver) is LoopedDopri8
+    assert type(SolverConfig(solver="tsit5").solver) is SOLVERS["tsit5"]
+    for name in SOLVERS:
+        assert type(tuning.GradConfig(solver=name).solver) is GRAD_SOLVERS[name]
+        assert type(tuning.GradConfig(solver=SOLVERS[name]()).solver) is GRAD_SOLVERS[name]
+        assert issubclass(SOLVERS[name], GRAD_SOLVERS[name])
+    assert type(tuning.GradConfig().solver) is diffrax.Dopri8
+    with pytest.raises(ValueError, match="unknown solver"):
+        tuning.GradConfig(solver="euler")

@@ -25,14 +25,18 @@ from ._simulate import (
     solve,
     stack,
 )
-from ._solvers import SOLVERS, as_solver
+from ._solvers import GRAD_SOLVERS, SOLVERS, LoopedDopri5, LoopedDopri8, LoopedTsit5, as_solver
 from ._status import Status
 
 __all__ = [
     "Carry",
     "FLOOR_REGION_M",
+    "GRAD_SOLVERS",
     "HISTORY_NAMES",
     "HISTORY_UNITS",
+    "LoopedDopri5",
+    "LoopedDopri8",
+    "LoopedTsit5",
     "MONITOR_NAMES",
     "MonitoredSolver",
     "N_MONITOR",

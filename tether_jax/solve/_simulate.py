@@ -52,7 +52,7 @@ from ._monitor import (
     state_norm,
 )
 from ._schema import _MODES, _OUTPUT_ROWS, HISTORY_NAMES
-from ._solvers import as_solver
+from ._solvers import LoopedDopri8, as_solver
 from ._status import Status
 
 
@@ -67,7 +67,7 @@ class SolverConfig(eqx.Module):
     progress: show the progress of a single `simulate` (a bar on a terminal, a few plain
         lines otherwise); host-side only, it does not change the compiled program."""
 
-    solver: Any = eqx.field(default_factory=diffrax.Dopri8, converter=lambda s: as_solver(s))
+    solver: Any = eqx.field(default_factory=LoopedDopri8, converter=lambda s: as_solver(s))
     rtol: float = 1e-6
     atol: float = 1e-8
     max_steps: int = eqx.field(static=True, default=400_000)

@@ -28,7 +28,13 @@ from ..model import (
     physical_state,
     slack_measure,
 )
-from ..solve import as_solver, make_event, resolve_root_finder_tols, root_tol_for, state_norm
+from ..solve import (
+    as_solver,
+    make_event,
+    resolve_root_finder_tols,
+    root_tol_for,
+    state_norm,
+)
 from ._objective import _Z_MAX, Objective, loss_terms
 
 ADJOINTS = ("checkpoint", "direct", "backsolve", "forward")
@@ -52,6 +58,9 @@ _MIN_RATE = 1e-6  # |eta'| guard [1/rad]: a schedule that stalls would divide by
 class GradConfig(eqx.Module):
     """Integrator and adjoint of the differentiable solve.
 
+    solver: a diffrax solver or a name of `solve.GRAD_SOLVERS` (diffrax's own steps; a
+        looped solver of `SOLVERS` is replaced by the diffrax solver of its tableau:
+        `solve.as_solver(..., differentiable=True)` says why).
     adjoint:
         "checkpoint"  diffrax.RecursiveCheckpointAdjoint(checkpoints): backpropagation
                       through the solver with online binomial checkpointing.  Exact
@@ -79,7 +88,10 @@ class GradConfig(eqx.Module):
         cheaper.  The quasi-static model always uses the implicit derivative.
     """
 
-    solver: Any = eqx.field(default_factory=diffrax.Dopri8, converter=lambda s: as_solver(s))
+    solver: Any = eqx.field(
+        default_factory=diffrax.Dopri8,
+        converter=lambda s: as_solver(s, differentiable=True),
+    )
     rtol: float = 1e-6
     atol: float = 1e-8
     max_steps: int = eqx.field(static=True, default=100_000)
