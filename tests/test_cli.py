@@ -1,6 +1,7 @@
 """CLI: JSON output keys, bad input -> one-line error and exit code 2 (no traceback)."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -113,4 +114,37 @@ def test_importing_the_package_does_not_start_jax():
         "assert len(jax.devices()) == 2\n"
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+
+
+def test_sweep_uses_every_usable_core_by_default(monkeypatch):
+    """Without --cpu-devices, `sweep` (and `tune`) split the CPU into one JAX device per
+    core the process may use, at most one per 32 samples of a chunk; a count forced by
+    XLA_FLAGS, or an accelerator platform, is left alone; and JAX accepts the count."""
+    from tether_jax.cli import _args
+
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
+    monkeypatch.delenv("JAX_PLATFORMS", raising=False)
+    monkeypatch.setattr(_args.os, "sched_getaffinity", lambda pid: {0, 1, 2, 3}, raising=False)
+    assert _args.usable_cpus() == 4
+    assert _args.default_cpu_devices(None) == 4
+    assert _args.default_cpu_devices(256) == 4
+    assert _args.default_cpu_devices(64) == 2  # 32 rows per device at least
+    assert _args.default_cpu_devices(8) == 1
+    monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=3")
+    assert _args.default_cpu_devices(256) is None
+    monkeypatch.delenv("XLA_FLAGS")
+    monkeypatch.setenv("JAX_PLATFORMS", "cuda")
+    assert _args.default_cpu_devices(256) is None
+    code = (
+        "import os, jax\n"
+        "from tether_jax.cli import _args\n"
+        "n = _args.default_cpu_devices(10_000)\n"
+        "_args.set_cpu_devices(n, default=True)\n"
+        "assert len(jax.devices()) == len(os.sched_getaffinity(0)), jax.devices()\n"
+        "_args.set_cpu_devices(n + 1, default=True)  # JAX started: the default is kept\n"
+        "assert len(jax.devices()) == n\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_PLATFORMS")}
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
     assert r.returncode == 0, r.stderr[-2000:]

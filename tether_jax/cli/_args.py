@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 
 import jax
 
@@ -58,14 +59,45 @@ def optional_positive(text: str) -> float | None:
     return None if text.lower() == "none" else positive_float(text)
 
 
-def set_cpu_devices(n):
-    """Split the CPU into `n` JAX devices (None: leave it); `ValueError` once JAX started."""
+# a device's share of a chunk below this costs more per member than the core gains
+# (per-operation overhead: benchmarks/profile_step.py, docs/performance.md)
+MIN_ROWS_PER_DEVICE = 32
+
+
+def usable_cpus() -> int:
+    """The cores this process may run on (its affinity mask, not the machine's count)."""
+    if hasattr(os, "sched_getaffinity"):
+        return max(len(os.sched_getaffinity(0)), 1)
+    return os.cpu_count() or 1
+
+
+def default_cpu_devices(chunk: int | None) -> int | None:
+    """The CPU device count when `--cpu-devices` is not given: one per usable core, at most
+    one per `MIN_ROWS_PER_DEVICE` rows of the chunk; None (leave JAX's choice) when
+    XLA_FLAGS already sets a count or JAX runs on an accelerator."""
+    if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
+        return None
+    if os.environ.get("JAX_PLATFORMS", "cpu").split(",")[0] not in ("", "cpu"):
+        return None
+    n = usable_cpus()
+    if chunk is not None:
+        n = min(n, max(chunk // MIN_ROWS_PER_DEVICE, 1))
+    return n
+
+
+def set_cpu_devices(n, *, default: bool = False):
+    """Split the CPU into `n` JAX devices (None: leave it); `ValueError` once JAX started,
+    unless `default` (the machine-chosen count is then silently left as JAX has it)."""
     if n is None:
+        return
+    if default and jax.config.jax_num_cpu_devices == n:
         return
 
     try:
         jax.config.update("jax_num_cpu_devices", n)
     except RuntimeError:
+        if default:
+            return
         raise ValueError(
             "--cpu-devices must be given before JAX starts; set "
             "XLA_FLAGS=--xla_force_host_platform_device_count=N "

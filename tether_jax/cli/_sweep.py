@@ -16,7 +16,7 @@ from pathlib import Path
 
 from .. import sweep
 from ..sweep import report as sweep_report
-from ._args import positive_int, set_cpu_devices
+from ._args import default_cpu_devices, positive_int, set_cpu_devices
 
 
 def default_out(spec_path) -> Path:
@@ -54,9 +54,12 @@ def cmd_sweep(args) -> int:
             "--cpu-devices applies to the embedded run; with --cluster each "
             "worker uses its own devices"
         )
-    set_cpu_devices(args.cpu_devices)
-
     spec = sweep.load_spec(args.spec)
+    if args.cpu_devices is not None:
+        set_cpu_devices(args.cpu_devices)
+    elif args.cluster is None:  # every usable core by default (docs/sweeps.md)
+        chunk = sweep.with_overrides(spec, samples=args.samples, chunk=args.chunk).chunk
+        set_cpu_devices(default_cpu_devices(chunk), default=True)
     out = Path(args.out) if args.out else default_out(args.spec)
     try:
         run = _run(spec, out, args)
@@ -161,7 +164,8 @@ def add_commands(subparsers) -> None:
         type=positive_int,
         default=None,
         dest="cpu_devices",
-        help="split the CPU into N JAX devices and shard each chunk over them",
+        help="split the CPU into N JAX devices and shard each chunk over them (default: "
+        "one per usable core, at most one per 32 samples of the chunk)",
     )
     s.add_argument(
         "--cluster",

@@ -22,6 +22,7 @@ from ..reports.tuning_doc import SPECS, TuningReportSettings, run_scenario, writ
 from ..solve import SOLVERS
 from ..tuning import ADJOINTS, GradConfig, LossWeights, Objective
 from ._args import (
+    default_cpu_devices,
     finite_float,
     nonneg_int,
     optional_positive,
@@ -69,8 +70,15 @@ def _fields(text):
     return [f.strip() for f in text.split(",") if f.strip()]
 
 
+def _devices(args) -> None:
+    if args.cpu_devices is not None:
+        set_cpu_devices(args.cpu_devices)
+    else:  # every usable core for the held-out Monte Carlo (docs/tuning.md)
+        set_cpu_devices(default_cpu_devices(None), default=True)
+
+
 def cmd_tune(args) -> int:
-    set_cpu_devices(args.cpu_devices)
+    _devices(args)
     spec = tuning.as_spec(args.spec)
     objective, config = objective_from(args), grad_config_from(args)
     work = Path(args.out) if args.out else Path("out") / "tuning" / Path(args.spec).stem
@@ -146,7 +154,7 @@ def cmd_tune(args) -> int:
 
 
 def cmd_tune_report(args) -> int:
-    set_cpu_devices(args.cpu_devices)
+    _devices(args)
     for s in args.scenarios:
         if s not in SPECS:
             raise ValueError(f"unknown scenario {s!r} for tune-report; known: {', '.join(SPECS)}")
@@ -259,7 +267,8 @@ def add_commands(subparsers) -> None:
             type=positive_int,
             default=None,
             dest="cpu_devices",
-            help="split the CPU into N JAX devices (held-out Monte Carlo)",
+            help="split the CPU into N JAX devices for the held-out Monte Carlo (default: "
+            "one per usable core)",
         )
         p.add_argument(
             "--no-progress",
