@@ -4,6 +4,7 @@ the paper's equations and a data table keep their layout)."""
 
 import re
 import subprocess
+import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -17,7 +18,9 @@ FORMAT_EXCEPTIONS = {
 
 def _ruff(*args):
     # ruff comes with the test extra; a missing ruff is a failure, not a skip
-    return subprocess.run(["ruff", *args], cwd=ROOT, capture_output=True, text=True)
+    return subprocess.run(
+        [sys.executable, "-m", "ruff", *args], cwd=ROOT, capture_output=True, text=True
+    )
 
 
 def test_ruff_clean():
