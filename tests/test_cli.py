@@ -119,7 +119,7 @@ def test_importing_the_package_does_not_start_jax():
 
 def test_sweep_uses_every_usable_core_by_default(monkeypatch):
     """Without --cpu-devices, `sweep` (and `tune`) split the CPU into one JAX device per
-    core the process may use, at most one per 32 samples of a chunk; a count forced by
+    core the process may use, at most one per 4 samples of a chunk; a count forced by
     XLA_FLAGS, or an accelerator platform, is left alone; and JAX accepts the count."""
     from tether_jax.cli import _args
 
@@ -129,8 +129,9 @@ def test_sweep_uses_every_usable_core_by_default(monkeypatch):
     assert _args.usable_cpus() == 4
     assert _args.default_cpu_devices(None) == 4
     assert _args.default_cpu_devices(256) == 4
-    assert _args.default_cpu_devices(64) == 2  # 32 rows per device at least
-    assert _args.default_cpu_devices(8) == 1
+    assert _args.default_cpu_devices(16) == 4
+    assert _args.default_cpu_devices(8) == 2  # 4 rows per device at least
+    assert _args.default_cpu_devices(4) == 1
     monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=3")
     assert _args.default_cpu_devices(256) is None
     monkeypatch.delenv("XLA_FLAGS")

@@ -59,9 +59,10 @@ def optional_positive(text: str) -> float | None:
     return None if text.lower() == "none" else positive_float(text)
 
 
-# a device's share of a chunk below this costs more per member than the core gains
-# (per-operation overhead: benchmarks/profile_step.py, docs/performance.md)
-MIN_ROWS_PER_DEVICE = 32
+# the smallest share of a chunk worth a device of its own: even 8 rows per device beat
+# one device of 16 (Fig. 4, chunk 16: 199 s against 298 s for 512 samples on 2 cores,
+# docs/performance.md); below 4 the per-operation overhead dominates
+MIN_ROWS_PER_DEVICE = 4
 
 
 def usable_cpus() -> int:

@@ -165,7 +165,7 @@ def add_commands(subparsers) -> None:
         default=None,
         dest="cpu_devices",
         help="split the CPU into N JAX devices and shard each chunk over them (default: "
-        "one per usable core, at most one per 32 samples of the chunk)",
+        "one per usable core, at most one per 4 samples of the chunk)",
     )
     s.add_argument(
         "--cluster",
