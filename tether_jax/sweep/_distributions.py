@@ -51,6 +51,7 @@ class _Dist:
         return _NEUTRAL[self.mode]
 
     def to_dict(self) -> dict:
+        """The distribution as its TOML/JSON table: "dist", the parameters given, "mode"."""
         d = {"dist": self.kind}
         for k in self.keys:
             v = getattr(self, k)
@@ -62,7 +63,13 @@ class _Dist:
 
 @dataclass(frozen=True, kw_only=True)
 class Normal(_Dist):
-    """x ~ N(mean, std^2)."""
+    """x ~ N(mean, std^2).
+
+    Attributes:
+        std: the standard deviation (>= 0).
+        mean: the mean; optional with mode "offset" (0) or "scale" (1).
+        mode: how a draw becomes the field's value (`MODES`).
+    """
 
     std: float
     mean: float | None = None
@@ -70,6 +77,14 @@ class Normal(_Dist):
     keys: ClassVar[tuple[str, ...]] = ("mean", "std")
 
     def check(self, where):
+        """Validate (and normalize the numbers of) the parameters in place.
+
+        Args:
+            where: prefix of the error messages.
+
+        Raises:
+            SweepSpecError: an unknown mode, or a parameter missing or out of range.
+        """
         self._check_mode(where)
         object.__setattr__(self, "std", _number(where, "std", self.std))
         object.__setattr__(self, "mean", _number(where, "mean", self.mean, required=False))
@@ -78,12 +93,19 @@ class Normal(_Dist):
         self._center(where, "mean", self.mean)
 
     def quantile(self, u):
+        """The inverse CDF: the draw x for u in (0, 1)."""
         return self._center("", "mean", self.mean) + self.std * _std_normal_quantile(u)
 
 
 @dataclass(frozen=True, kw_only=True)
 class Uniform(_Dist):
-    """x ~ U(low, high)."""
+    """x ~ U(low, high).
+
+    Attributes:
+        low: the lower bound (< high).
+        high: the upper bound.
+        mode: how a draw becomes the field's value (`MODES`).
+    """
 
     low: float
     high: float
@@ -91,6 +113,14 @@ class Uniform(_Dist):
     keys: ClassVar[tuple[str, ...]] = ("low", "high")
 
     def check(self, where):
+        """Validate (and normalize the numbers of) the parameters in place.
+
+        Args:
+            where: prefix of the error messages.
+
+        Raises:
+            SweepSpecError: an unknown mode, or a parameter missing or out of range.
+        """
         self._check_mode(where)
         for k in ("low", "high"):
             object.__setattr__(self, k, _number(where, k, getattr(self, k)))
@@ -100,12 +130,19 @@ class Uniform(_Dist):
             )
 
     def quantile(self, u):
+        """The inverse CDF: the draw x for u in (0, 1)."""
         return self.low + (self.high - self.low) * u
 
 
 @dataclass(frozen=True, kw_only=True)
 class LogNormal(_Dist):
-    """x = median * exp(sigma z), z ~ N(0, 1)."""
+    """x = median * exp(sigma z), z ~ N(0, 1).
+
+    Attributes:
+        sigma: the standard deviation of ln x (>= 0).
+        median: the median (> 0); optional with mode "scale" (1).
+        mode: how a draw becomes the field's value (`MODES`).
+    """
 
     sigma: float
     median: float | None = None
@@ -113,6 +150,14 @@ class LogNormal(_Dist):
     keys: ClassVar[tuple[str, ...]] = ("median", "sigma")
 
     def check(self, where):
+        """Validate (and normalize the numbers of) the parameters in place.
+
+        Args:
+            where: prefix of the error messages.
+
+        Raises:
+            SweepSpecError: an unknown mode, or a parameter missing or out of range.
+        """
         self._check_mode(where)
         object.__setattr__(self, "sigma", _number(where, "sigma", self.sigma))
         object.__setattr__(
@@ -124,13 +169,23 @@ class LogNormal(_Dist):
             raise SweepSpecError(f"{where}: median must be > 0, got {self.median!r}")
 
     def quantile(self, u):
+        """The inverse CDF: the draw x for u in (0, 1)."""
         median = 1.0 if self.median is None else self.median
         return median * math.exp(self.sigma * _std_normal_quantile(u))
 
 
 @dataclass(frozen=True, kw_only=True)
 class TruncNormal(_Dist):
-    """x ~ N(mean, std^2) conditioned on low <= x <= high."""
+    """x ~ N(mean, std^2) conditioned on low <= x <= high.
+
+    Attributes:
+        std: the standard deviation of the untruncated normal (> 0).
+        low: the lower bound of x (< high).
+        high: the upper bound of x.
+        mean: the mean of the untruncated normal; optional with mode "offset" (0) or
+            "scale" (1).
+        mode: how a draw becomes the field's value (`MODES`).
+    """
 
     std: float
     low: float
@@ -140,6 +195,14 @@ class TruncNormal(_Dist):
     keys: ClassVar[tuple[str, ...]] = ("mean", "std", "low", "high")
 
     def check(self, where):
+        """Validate (and normalize the numbers of) the parameters in place.
+
+        Args:
+            where: prefix of the error messages.
+
+        Raises:
+            SweepSpecError: an unknown mode, or a parameter missing or out of range.
+        """
         self._check_mode(where)
         for k in ("std", "low", "high"):
             object.__setattr__(self, k, _number(where, k, getattr(self, k)))
@@ -161,6 +224,7 @@ class TruncNormal(_Dist):
         return (self.low - m) / self.std, (self.high - m) / self.std
 
     def quantile(self, u):
+        """The inverse CDF: the draw x for u in (0, 1)."""
         m = self._center("", "mean", self.mean)
         a, b = self._bounds()
         sign = 1.0
@@ -174,7 +238,15 @@ class TruncNormal(_Dist):
 
 @dataclass(frozen=True, kw_only=True)
 class Grid(_Dist):
-    """Deterministic values: `values`, or `num` evenly spaced points in [low, high]."""
+    """Deterministic values: `values`, or `num` evenly spaced points in [low, high].
+
+    Attributes:
+        values: the values (not with low/high/num).
+        low: the first point.
+        high: the last point (> low when num > 1).
+        num: the number of points (>= 1).
+        mode: how a value becomes the field's value (`MODES`).
+    """
 
     values: tuple[float, ...] | None = None
     low: float | None = None
@@ -184,6 +256,14 @@ class Grid(_Dist):
     keys: ClassVar[tuple[str, ...]] = ("values", "low", "high", "num")
 
     def check(self, where):
+        """Validate (and normalize the numbers of) the parameters in place.
+
+        Args:
+            where: prefix of the error messages.
+
+        Raises:
+            SweepSpecError: an unknown mode, or a parameter missing or out of range.
+        """
         self._check_mode(where)
         if self.values is not None:
             if any(getattr(self, k) is not None for k in ("low", "high", "num")):
@@ -207,6 +287,7 @@ class Grid(_Dist):
         object.__setattr__(self, "num", num)
 
     def points(self) -> np.ndarray:
+        """The grid's values (float64), in order."""
         if self.values is not None:
             return np.asarray(self.values, dtype=np.float64)
         return np.linspace(self.low, self.high, self.num)
@@ -221,7 +302,21 @@ Distribution = Normal | Uniform | LogNormal | TruncNormal | Grid
 
 
 def distribution_from_dict(table: Mapping, where: str = "dispersion") -> Distribution:
-    """A distribution from its TOML/JSON table, e.g. {"dist": "normal", "std": 1.0, ...}."""
+    """A distribution from its TOML/JSON table.
+
+    The parameters are not checked here: `SweepSpec` calls the distribution's `check`.
+
+    Args:
+        table: e.g. {"dist": "normal", "std": 1.0, ...}.
+        where: prefix of the error messages.
+
+    Returns:
+        The `Distribution`.
+
+    Raises:
+        SweepSpecError: not a table, an unknown "dist", an unknown key or a required key
+            missing.
+    """
     if not isinstance(table, Mapping):
         raise SweepSpecError(f"{where}: must be a table with a 'dist' key, got {table!r}")
     kind = table.get("dist")

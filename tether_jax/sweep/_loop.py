@@ -56,12 +56,25 @@ INVALID_WARN_FRACTION = 0.10  # a store with more invalid_input rows than this i
 
 @dataclass
 class SweepRun:
-    """What `run_sweep` (or `cluster.run_sweep_cluster`) did: the store, how many
-    samples it holds, how many this call computed, in how many chunks, the time spent
-    computing (on a cluster: wall time from the first submission to the last commit),
-    the status counts of this call, the INVALID_INPUT rows of the whole store
-    (`invalid`; `warning` says so above `INVALID_WARN_FRACTION`), and the damaged parts
-    that were moved aside and recomputed (`repaired`)."""
+    """What `run_sweep` (or `cluster.run_sweep_cluster`) did.
+
+    Attributes:
+        path: the store's directory.
+        samples: the samples the store holds.
+        done_before: the samples already in the store when this call started.
+        computed: the samples this call computed.
+        chunks: the chunks this call committed.
+        seconds: the time spent computing [s] (on a cluster: wall time from the first
+            submission to the last commit).
+        status_counts: {`Status` key: count} of this call's samples.
+        devices: the JAX devices a chunk was sharded over.
+        chunk: the rows of a compiled chunk.
+        workers: Dask workers (0: the embedded, in-process run).
+        cluster: the Dask scheduler's address, or None.
+        invalid: INVALID_INPUT rows in the whole store (of `samples`); `warning` says so
+            above `INVALID_WARN_FRACTION`.
+        repaired: the damaged parts that were moved aside and recomputed.
+    """
 
     path: Path
     samples: int
@@ -79,15 +92,17 @@ class SweepRun:
 
     @property
     def rate(self) -> float:
+        """Samples computed per second of `seconds` (NaN when `seconds` is 0)."""
         return self.computed / self.seconds if self.seconds > 0 else float("nan")
 
     @property
     def invalid_fraction(self) -> float:
+        """`invalid` / `samples` (0 for an empty store)."""
         return self.invalid / self.samples if self.samples else 0.0
 
     @property
     def warning(self) -> str | None:
-        """One line when more than `INVALID_WARN_FRACTION` of the rows are invalid."""
+        """One line when more than `INVALID_WARN_FRACTION` of the rows are invalid, else None."""
         if self.invalid_fraction <= INVALID_WARN_FRACTION:
             return None
         return (
@@ -99,31 +114,52 @@ class SweepRun:
 
 
 def todo_samples(spec: SweepSpec, done: np.ndarray) -> np.ndarray:
-    """The sample indices of `spec` not in `done` (sorted)."""
+    """The sample indices of `spec` still to compute.
+
+    Args:
+        spec: the sweep.
+        done: the sample indices already in the store.
+
+    Returns:
+        The indices in 0 .. spec.samples - 1 not in `done`, sorted (int64).
+    """
     return np.setdiff1d(np.arange(spec.samples, dtype=np.int64), done)
 
 
 def status_counts() -> dict[str, int]:
-    """A zero count per `Status` key."""
+    """A zero count per status.
+
+    Returns:
+        {`Status` key: 0} for every `Status`.
+    """
     return {s.key: 0 for s in Status}
 
 
 def count_statuses(counts: dict[str, int], status) -> None:
-    """Add a chunk's status column to `counts` (in place)."""
+    """Add a chunk's status column to `counts`, in place.
+
+    Args:
+        counts: {`Status` key: count}, as from `status_counts`.
+        status: the chunk's status codes (`Status` values).
+    """
     for st in status:
         counts[Status(int(st)).key] += 1
 
 
 class AbstractExecutor:
-    """How the chunks of a sweep are computed: the one run loop (`run_into_store`) asks an
-    executor for its chunk size and checks, then hands it the chunks still to do and
-    commits what it yields.
+    """How the chunks of a sweep are computed.
 
-    Subclasses define `check(spec)` (validate before any compute, e.g. memory), `rows`
-    (the samples per chunk), `describe()` (for the progress line) and `run(spec, chunks,
-    stop)`, a generator of (samples, columns, compute seconds or None) in any order,
-    which stops handing out new chunks once `stop.requested` (the chunks in flight are
-    still yielded) and sets `self.stopped` when it left chunks undone."""
+    The one run loop (`run_into_store`) asks an executor for its chunk size and checks,
+    then hands it the chunks still to do and commits what it yields.  Subclasses define
+    `check`, `rows`, `describe` and `run`.
+
+    Attributes:
+        rows: the samples per chunk (set by `check`).
+        devices: the JAX devices a chunk is sharded over (set by `check`).
+        workers: Dask workers (0: in-process).
+        cluster: the Dask scheduler's address, or None.
+        stopped: set by `run` when it left chunks undone.
+    """
 
     rows: int
     devices: int
@@ -132,18 +168,41 @@ class AbstractExecutor:
     stopped: bool = False
 
     def check(self, spec: SweepSpec) -> None:
+        """Validate before any compute (e.g. memory) and set `rows` and `devices`.
+
+        Args:
+            spec: the sweep.
+        """
         raise NotImplementedError
 
     def describe(self) -> str:
+        """A short description of where the chunks run, for the progress line."""
         raise NotImplementedError
 
     def run(self, spec: SweepSpec, chunks, stop):
+        """Compute the chunks, yielding each as it is done, in any order.
+
+        Stops handing out new chunks once `stop.requested` (the chunks in flight are still
+        yielded) and sets `self.stopped` when it left chunks undone.
+
+        Args:
+            spec: the sweep.
+            chunks: the sample indices of each chunk still to do (`plan_chunks`).
+            stop: the stop request; `stop.requested` is set by the first Ctrl-C.
+
+        Returns:
+            A generator of (samples, columns, compute seconds or None).
+        """
         raise NotImplementedError
 
 
 class LocalExecutor(AbstractExecutor):
-    """The chunks run here, one after another, each sharded over this process's JAX devices
-    (`devices_for`: a multiple of the device count, at least 2 rows per device)."""
+    """The chunks run here, one after another, each sharded over this process's JAX devices.
+
+    The compiled chunk is `devices_for`'s size: a multiple of the device count, at least 2
+    rows per device.  `check` also raises `ChunkMemoryError` when the chunk does not fit
+    in memory (`check_chunk_memory`).
+    """
 
     def check(self, spec: SweepSpec) -> None:
         devices, self.rows = devices_for(spec.chunk)
@@ -165,7 +224,15 @@ class LocalExecutor(AbstractExecutor):
 
 
 def plan_chunks(todo: np.ndarray, size: int) -> list[np.ndarray]:
-    """The samples still to do, cut in order into chunks of `size` (the last shorter)."""
+    """Cut the samples still to do, in order, into chunks.
+
+    Args:
+        todo: the sample indices still to do.
+        size: the samples per chunk.
+
+    Returns:
+        A list of index arrays of `size` samples each (the last shorter).
+    """
     return [todo[s : s + size] for s in range(0, len(todo), size)]
 
 
@@ -177,10 +244,29 @@ def run_into_store(
     progress: bool = True,
     on_chunk: Callable[[dict], None] | None = None,
 ) -> SweepRun:
-    """The run loop of every sweep (`run_sweep` here, `cluster.run_sweep_cluster` on Dask):
-    check the executor, open or resume the store, run the chunks still to do through the
-    executor and commit each as it arrives, with progress, status counts, `on_chunk(info)`
-    after each commit and a clean stop on Ctrl-C (module docstring of `run_sweep`)."""
+    """The run loop of every sweep (`run_sweep` here, `cluster.run_sweep_cluster` on Dask).
+
+    Checks the executor, opens or resumes the store, runs the chunks still to do through
+    the executor and commits each as it arrives, with progress, status counts and a clean
+    stop on Ctrl-C (see `run_sweep`).
+
+    Args:
+        spec: the sweep.
+        out: the store's directory.
+        executor: computes the chunks (`LocalExecutor`, or the Dask one).
+        progress: show a progress bar.
+        on_chunk: called after each commit with {"part": the part's name, "samples": the
+            chunk's sample indices, "done": the samples in the store, "total":
+            spec.samples}.
+
+    Returns:
+        A `SweepRun`.
+
+    Raises:
+        ChunkMemoryError: from the executor's check (`check_chunk_memory`).
+        StoreError: the store at `out` holds another sweep or is not a store.
+        KeyboardInterrupt: after a Ctrl-C, once the chunks in flight are committed.
+    """
     executor.check(spec)
     store = SweepStore.create_or_resume(out, spec)
     try:
@@ -247,16 +333,31 @@ def run_sweep(
     """Run (or resume) a sweep into the store at `out`, in this process.
 
     Everything is validated before any compute: the spec (and the `samples`/`chunk`
-    overrides), the chunk's memory (`check_chunk_memory`: `ChunkMemoryError`), and the
-    store, which must be new, empty, or hold this same sweep (same `spec.identity()`);
-    otherwise `SweepSpecError`/`StoreError` and nothing is touched.
-    Samples already in the store are skipped; the rest run in chunks, each committed
-    atomically.  A committed part that fails its checksum (or size, or is missing) is
-    moved aside to `_damaged/` and its samples are computed again (one line on stderr).
-    The first Ctrl-C (SIGINT, in the main thread) lets the chunk in flight finish and be
-    committed, then raises KeyboardInterrupt; a second one aborts that chunk; kill -9
-    loses at most the chunk in flight.  Running the same call again resumes.
-    `on_chunk(info)` is called after each commit.
+    overrides), the chunk's memory and the store, which must be new, empty, or hold this
+    same sweep (same `spec.identity()`); otherwise nothing is touched.  Samples already in
+    the store are skipped; the rest run in chunks, each committed atomically.  A committed
+    part that fails its checksum (or size, or is missing) is moved aside to `_damaged/`
+    and its samples are computed again (one line on stderr).  The first Ctrl-C (SIGINT,
+    in the main thread) lets the chunk in flight finish and be committed, then raises
+    KeyboardInterrupt; a second one aborts that chunk; kill -9 loses at most the chunk in
+    flight.  Running the same call again resumes.
+
+    Args:
+        spec: the sweep.
+        out: the store's directory.
+        samples: overrides `spec.samples`.
+        chunk: overrides `spec.chunk`.
+        progress: show a progress bar.
+        on_chunk: called after each commit with a dict (see `run_into_store`).
+
+    Returns:
+        A `SweepRun`.
+
+    Raises:
+        SweepSpecError: invalid `samples`/`chunk` overrides.
+        ChunkMemoryError: the chunk does not fit in memory (`check_chunk_memory`).
+        StoreError: the store at `out` holds another sweep.
+        KeyboardInterrupt: after a Ctrl-C, once the chunk in flight is committed.
     """
     spec = with_overrides(spec, samples=samples, chunk=chunk)
     return run_into_store(spec, out, LocalExecutor(), progress=progress, on_chunk=on_chunk)

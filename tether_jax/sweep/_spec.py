@@ -92,13 +92,28 @@ _SPEC_KEYS = ("scenario", "samples", "seed", "chunk", "set", "options", "solver"
 
 @dataclass(frozen=True, kw_only=True)
 class SweepSpec:
-    """A Monte Carlo sweep.  Construction validates everything (field names against the
-    scenario, distribution parameters, counts, and that each dispersion can draw a valid
-    value: its `PROBE_QUANTILES`, or grid points, set on the preset alone must not all
-    fail validation) and raises `SweepSpecError`.
+    """A Monte Carlo sweep.
 
-    `samples` and `chunk` are how much and how to run, not what: a store written with one
-    can be resumed or extended with another (see `identity`)."""
+    Construction validates everything: field names against the scenario, distribution
+    parameters, counts, and that each dispersion can draw a valid value (its
+    `PROBE_QUANTILES`, or grid points, set on the preset alone must not all fail
+    validation).  `samples` and `chunk` are how much and how to run, not what: a store
+    written with one can be resumed or extended with another (see `identity`).
+
+    Attributes:
+        scenario: the preset scenario, a key of `SCENARIOS` (e.g. "fig4").
+        samples: the sample count (>= 1).
+        seed: the seed of the draws (>= 0).
+        dispersions: {field path: distribution}; a table (TOML/JSON dict) is converted
+            by `distribution_from_dict`.
+        set: {field path: value}, fixed changes to the preset (SI).
+        options: `ModelOptions` fields of the preset (booleans, numbers or strings).
+        solver: the `SolverSpec` of every sample.
+        chunk: the samples per vmapped batch (>= 1).
+
+    Raises:
+        SweepSpecError: at construction, naming the first invalid entry.
+    """
 
     scenario: str
     samples: int

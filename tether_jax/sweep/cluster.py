@@ -70,7 +70,14 @@ class ChunkFailedError(RuntimeError):
 
 
 def import_distributed():
-    """The `distributed` module, or `ClusterError` naming the extra to install."""
+    """Import Dask's `distributed`.
+
+    Returns:
+        The `distributed` module.
+
+    Raises:
+        ClusterError: it is not installed (naming the extra to install).
+    """
     try:
         import distributed
     except ImportError:
@@ -82,9 +89,19 @@ def import_distributed():
 
 
 def worker_env(environ: Mapping[str, str]) -> dict[str, str]:
-    """Environment of the `local` cluster's worker processes: one XLA device each (a
-    forced host device count in XLA_FLAGS is dropped), one BLAS/OpenMP thread, and no
-    preallocation of an accelerator's memory by each of several processes."""
+    """The environment of the `local` cluster's worker processes.
+
+    One XLA device each (a forced host device count in XLA_FLAGS is dropped), one
+    BLAS/OpenMP thread, and no preallocation of an accelerator's memory by each of several
+    processes.
+
+    Args:
+        environ: the client's environment (e.g. `os.environ`).
+
+    Returns:
+        The variables to set in the workers: XLA_FLAGS, JAX_NUM_CPU_DEVICES,
+        XLA_PYTHON_CLIENT_PREALLOCATE and the thread counts.
+    """
     flags = [
         f
         for f in environ.get("XLA_FLAGS", "").split()
@@ -101,8 +118,17 @@ def worker_env(environ: Mapping[str, str]) -> dict[str, str]:
 
 
 def cpu_share(cpus: Sequence[int], index: int, n_workers: int) -> list[int]:
-    """The CPUs worker `index` of `n_workers` gets: a contiguous, even share of `cpus`
-    (one CPU, round robin, when there are more workers than CPUs)."""
+    """The CPUs a worker of the `local` cluster gets.
+
+    Args:
+        cpus: the CPUs to share (e.g. the affinity mask).
+        index: the worker's index, 0 .. n_workers - 1.
+        n_workers: the number of workers.
+
+    Returns:
+        A contiguous, even share of the sorted `cpus`, or one CPU, round robin, when there
+        are at least as many workers as CPUs.
+    """
     cpus = sorted(cpus)
     if n_workers >= len(cpus):
         return [cpus[index % len(cpus)]]
@@ -117,10 +143,15 @@ def _pin_process(cpus: Sequence[int]) -> None:
 
 
 class PinCores(_WorkerPlugin):
-    """Worker plugin of the `local` cluster: worker i of n runs on its share of the CPUs
-    (`cpu_share`), so XLA:CPU, which sizes its thread pool to the CPUs a process may use,
-    starts one thread per core it owns and n workers never oversubscribe the machine.
-    Re-applied to a worker restarted after a crash (same name, same share)."""
+    """Worker plugin of the `local` cluster: worker i of n runs on its share of the CPUs.
+
+    The share is `cpu_share`'s, so XLA:CPU, which sizes its thread pool to the CPUs a
+    process may use, starts one thread per core it owns and n workers never oversubscribe
+    the machine.  Re-applied to a worker restarted after a crash (same name, same share).
+
+    Attributes:
+        n_workers: the number of workers of the cluster.
+    """
 
     idempotent = True
 
@@ -128,6 +159,12 @@ class PinCores(_WorkerPlugin):
         self.n_workers = n_workers
 
     def setup(self, worker) -> None:
+        """Pin the worker's process to its CPUs (nothing for a worker whose name is not
+        an int, or without `os.sched_setaffinity`).
+
+        Args:
+            worker: the Dask worker.
+        """
         if not isinstance(worker.name, int) or not hasattr(os, "sched_setaffinity"):
             return
         with contextlib.suppress(OSError):
@@ -135,8 +172,18 @@ class PinCores(_WorkerPlugin):
 
 
 def start_local_cluster(n_workers: int = LOCAL_WORKERS):
-    """A `LocalCluster` of `n_workers` worker processes with one thread each (one task,
-    hence one chunk, at a time) and the environment `worker_env`."""
+    """Start a `distributed.LocalCluster` for a sweep.
+
+    Args:
+        n_workers: the number of worker processes, each with one thread (one task, hence
+            one chunk, at a time) and the environment `worker_env`.
+
+    Returns:
+        The `LocalCluster` (no dashboard).
+
+    Raises:
+        ClusterError: Dask is missing.
+    """
     distributed = import_distributed()
     return distributed.LocalCluster(
         n_workers=n_workers,
@@ -151,11 +198,22 @@ def start_local_cluster(n_workers: int = LOCAL_WORKERS):
 def connect(
     address: str, *, n_workers: int = LOCAL_WORKERS, timeout: float = WORKER_TIMEOUT_S
 ) -> Iterator:
-    """A `distributed.Client`: `"local"` starts (and finally closes) a `LocalCluster` of
-    `n_workers` processes pinned to their share of the CPUs (`PinCores`); anything else
-    is a scheduler address (`tcp://host:8786`, a scheduler file's address, ...), whose
-    cluster is left running.  Raises `ClusterError` if Dask is missing or the scheduler
-    cannot be reached within `timeout` seconds."""
+    """A context manager that yields a `distributed.Client`.
+
+    Args:
+        address: `"local"` starts (and finally closes) a `LocalCluster` of `n_workers`
+            processes pinned to their share of the CPUs (`PinCores`); anything else is a
+            scheduler address (`tcp://host:8786`, a scheduler file's address, ...), whose
+            cluster is left running.
+        n_workers: the worker processes of a `"local"` cluster.
+        timeout: how long to wait for a scheduler [s].
+
+    Returns:
+        The client, closed on exit.
+
+    Raises:
+        ClusterError: Dask is missing, or the scheduler cannot be reached within `timeout`.
+    """
     distributed = import_distributed()
     if address == LOCAL:
         cluster = start_local_cluster(n_workers)
@@ -182,7 +240,11 @@ def connect(
 
 
 def package_versions() -> dict[str, str]:
-    """Versions of the packages that decide the results' bits."""
+    """The versions of the packages that decide the results' bits.
+
+    Returns:
+        {package: version} for tether_jax and `VERSIONED` ("missing" if not installed).
+    """
 
     out = {"tether_jax": __version__}
     for name in VERSIONED:
@@ -194,8 +256,17 @@ def package_versions() -> dict[str, str]:
 
 
 def worker_info(chunk: int) -> dict:
-    """Run on each worker before the sweep: versions, float64, devices, the padded batch
-    size it would run `chunk` as, CPUs and available memory."""
+    """What a worker offers; run on each worker before the sweep.
+
+    Args:
+        chunk: the spec's chunk size.
+
+    Returns:
+        {"versions": `package_versions()`, "x64": float64 enabled, "devices": the device
+        count, "platform": the first device's platform, "rows": the padded batch size it
+        would run `chunk` as (`devices_for`), "cpus": its CPU count (or None), "memory":
+        `available_memory()`, "pid": its process id}.
+    """
     import jax
 
     devices, rows = devices_for(chunk)
@@ -220,9 +291,23 @@ def _worker_spec(spec_json: str) -> tuple[SweepSpec, tuple]:
 def compute_chunk(
     spec_json: str, spec_hash: str, indices: np.ndarray, size: int
 ) -> tuple[dict, float]:
-    """The Dask task: `sweep.run_chunk` of the samples `indices` as one padded batch of
-    `size` rows.  Returns (columns, seconds).  The spec travels as JSON (its `to_dict`)
-    and is rebuilt, validated and checked against `spec_hash` on the worker."""
+    """The Dask task: `sweep.run_chunk` of the samples `indices` as one padded batch.
+
+    The spec travels as JSON (its `to_dict`) and is rebuilt, validated and checked against
+    `spec_hash` on the worker.
+
+    Args:
+        spec_json: the JSON of `spec.to_dict()`.
+        spec_hash: the client's `spec.spec_hash`.
+        indices: the chunk's sample indices.
+        size: the rows of the padded batch.
+
+    Returns:
+        (columns, seconds): the chunk's columns and the compute time [s].
+
+    Raises:
+        RuntimeError: the spec rebuilt on the worker has another hash.
+    """
     spec, base = _worker_spec(spec_json)
     if spec.spec_hash != spec_hash:
         raise RuntimeError("the spec rebuilt on the worker differs from the client's")
@@ -235,17 +320,37 @@ def compute_chunk(
 
 
 def chunk_key(first: int, token: str) -> str:
-    """The task key of the chunk starting at sample `first` in the run `token`
-    ("tether-jax-chunk-<first>-<token>": unique per run, readable on the dashboard)."""
+    """The task key of a chunk.
+
+    Args:
+        first: the chunk's first sample.
+        token: the run's token.
+
+    Returns:
+        "tether-jax-chunk-<first>-<token>": unique per run, readable on the dashboard.
+    """
     return f"{KEY_PREFIX}-{first}-{token}"
 
 
 def check_workers(client, spec: SweepSpec, *, timeout: float = WORKER_TIMEOUT_S) -> dict:
-    """Wait for a worker, ask every worker for `worker_info`, and raise `ClusterError`
-    when one cannot import tether_jax, runs other versions than this process (the rows
-    would not be bit-identical), lacks float64, or has too little memory for the chunk
-    (`check_chunk_memory` against the lower of its available memory and its Dask
-    memory limit).  Returns {worker address: info}."""
+    """Wait for a worker and check that every worker can run the sweep.
+
+    Args:
+        client: the `distributed.Client`.
+        spec: the sweep.
+        timeout: how long to wait for a first worker [s].
+
+    Returns:
+        {worker address: `worker_info`}.
+
+    Raises:
+        ClusterError: no worker joined within `timeout`, or a worker cannot import
+            tether_jax, runs other versions than this process (the rows would not be
+            bit-identical) or lacks float64.
+        ChunkMemoryError: a worker has too little memory for the chunk
+            (`check_chunk_memory` against the lower of its available memory and its
+            Dask memory limit).
+    """
     try:
         client.wait_for_workers(1, timeout=timeout)
     except TimeoutError:
@@ -326,16 +431,28 @@ def _run_chunks(
 
 
 class DaskExecutor(AbstractExecutor):
-    """The chunks run as Dask tasks on `client`'s cluster (`compute_chunk` on a worker),
-    committed here as they complete, in any order; one chunk per worker thread in flight.
-    Chunks are cut like the embedded run's on one device (`spec.chunk`, at least 2), and
-    each worker pads its batch for its own devices."""
+    """The chunks run as Dask tasks on `client`'s cluster (`compute_chunk` on a worker).
+
+    They are committed here as they complete, in any order; one chunk per worker thread in
+    flight.  Chunks are cut like the embedded run's on one device (`spec.chunk`, at least
+    2), and each worker pads its batch for its own devices.
+
+    Attributes:
+        client: the `distributed.Client`.
+        out: the store's directory, named in the message of a failed chunk.
+        infos: {worker address: `worker_info`}, set by `check`.
+    """
 
     def __init__(self, client, out=None):
         self.client = client
         self.out = out  # named in the message of a failed chunk
 
     def check(self, spec: SweepSpec) -> None:
+        """Check the workers (`check_workers`) and set rows, devices, workers, cluster.
+
+        Args:
+            spec: the sweep.
+        """
         self.infos = check_workers(self.client, spec)
         self.rows = max(spec.chunk, 2)  # what `devices_for` makes of it on one device
         self.devices = sum(i["devices"] for i in self.infos.values())
@@ -343,9 +460,24 @@ class DaskExecutor(AbstractExecutor):
         self.cluster = self.client.scheduler.address
 
     def describe(self) -> str:
+        """The worker count ("<n> worker(s)"), for the progress line."""
         return f"{self.workers} worker(s)"
 
     def run(self, spec: SweepSpec, chunks, stop):
+        """Submit the chunks as tasks and yield each as it completes.
+
+        Args:
+            spec: the sweep.
+            chunks: the sample indices of each chunk still to do (`plan_chunks`).
+            stop: the stop request; no chunk is submitted once `stop.requested`.
+
+        Returns:
+            A generator of (samples, columns, None): the compute seconds are None (wall
+            time is the measure on a cluster).
+
+        Raises:
+            ChunkFailedError: a chunk's task failed (the chunks in flight are cancelled).
+        """
         token = uuid.uuid4().hex[:12]  # keys unique per run: no result reused by mistake
         keyed = {chunk_key(int(c[0]), token): c for c in chunks}
         spec_json = json.dumps(spec.to_dict())
@@ -384,15 +516,35 @@ def run_sweep_cluster(
     progress: bool = True,
     on_chunk: Callable[[dict], None] | None = None,
 ) -> SweepRun:
-    """Run (or resume) a sweep into the store at `out`, its chunks computed as Dask tasks
-    on `client`'s cluster and committed here as they complete (in any order).
+    """Run (or resume) a sweep into the store at `out` on a Dask cluster.
 
-    Same contract as `run_sweep` (the same run loop, `run_into_store`, with a
-    `DaskExecutor`): everything (spec, overrides, workers, memory, store) is checked
-    before any compute; committed chunks are skipped; the rows are the same bits as the
-    embedded run's.  The first Ctrl-C submits no more: the chunks in flight are
-    committed, then KeyboardInterrupt; a second one aborts at once.  A failed chunk
-    cancels the rest and raises `ChunkFailedError` (what was committed stays)."""
+    The chunks are computed as Dask tasks on `client`'s cluster and committed here as they
+    complete (in any order).  Same contract as `run_sweep` (the same run loop,
+    `run_into_store`, with a `DaskExecutor`): everything (spec, overrides, workers,
+    memory, store) is checked before any compute; committed chunks are skipped; the rows
+    are the same bits as the embedded run's.  The first Ctrl-C submits no more: the
+    chunks in flight are committed, then KeyboardInterrupt; a second one aborts at once.
+
+    Args:
+        spec: the sweep.
+        out: the store's directory.
+        client: the `distributed.Client` (e.g. from `connect`).
+        samples: overrides `spec.samples`.
+        chunk: overrides `spec.chunk`.
+        progress: show a progress bar.
+        on_chunk: called after each commit with a dict (see `run_into_store`).
+
+    Returns:
+        A `SweepRun` (its `seconds` the wall time).
+
+    Raises:
+        SweepSpecError: invalid `samples`/`chunk` overrides.
+        ClusterError: the workers cannot run the sweep (`check_workers`).
+        ChunkMemoryError: a worker has too little memory for the chunk.
+        StoreError: the store at `out` holds another sweep.
+        ChunkFailedError: a chunk failed; the rest are cancelled, what was committed stays.
+        KeyboardInterrupt: after a Ctrl-C, once the chunks in flight are committed.
+    """
     spec = with_overrides(spec, samples=samples, chunk=chunk)
     executor = DaskExecutor(client, out)
     return run_into_store(spec, out, executor, progress=progress, on_chunk=on_chunk)

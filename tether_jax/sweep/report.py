@@ -46,7 +46,18 @@ class ReportError(ValueError):
 
 
 def load(path) -> tuple[dict, dict]:
-    """(columns as numpy arrays, sweep metadata) of a store folder or Parquet file."""
+    """Load the results of a store folder or Parquet file.
+
+    Args:
+        path: a store's folder, or a Parquet file.
+
+    Returns:
+        (columns, metadata): {name: numpy array} (string columns as object arrays) and
+        the sweep metadata (`store.table_metadata`).
+
+    Raises:
+        StoreError: the results cannot be read (`store.read_results`).
+    """
     import pyarrow as pa
 
     table = read_results(path)
@@ -62,7 +73,17 @@ def load(path) -> tuple[dict, dict]:
 
 
 def wilson(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion k/n (95 % by default)."""
+    """The Wilson score interval of a binomial proportion k/n.
+
+    Args:
+        k: the successes.
+        n: the trials.
+        z: the standard normal quantile of the interval (default: 95 %).
+
+    Returns:
+        (low, high), clipped to [0, 1] (exactly 0 for k = 0, 1 for k = n); (NaN, NaN)
+        for n = 0.
+    """
     if n == 0:
         return (math.nan, math.nan)
     p = k / n
@@ -73,7 +94,20 @@ def wilson(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
 
 
 def statistics(cols: dict, inputs: list[str], worst: int = 5) -> dict:
-    """Summary statistics (JSON-ready; SI unless a unit says otherwise)."""
+    """The summary statistics of a sweep (JSON-ready; SI unless a unit says otherwise).
+
+    Args:
+        cols: the columns, as from `load`.
+        inputs: the dispersed fields.
+        worst: the rows of each worst-case table.
+
+    Returns:
+        A dict: samples, simulated, status_counts, invalid_fraction, p_slack and
+        p_failure (over the simulated samples) with their Wilson 95 % intervals
+        (p_slack_ci95, p_failure_ci95),
+        the `QUANTITIES` quantiles over the samples that reached the final length and
+        over all simulated ones, the range of each input, and the worst cases.
+    """
     status = np.asarray(cols["status"])
     n = len(status)
     simulated = status != Status.INVALID_INPUT
@@ -99,7 +133,14 @@ def statistics(cols: dict, inputs: list[str], worst: int = 5) -> dict:
 
 
 def invalid_note(stats: dict) -> str | None:
-    """One line when more than `INVALID_WARN_FRACTION` of the samples are invalid."""
+    """One line when more than `INVALID_WARN_FRACTION` of the samples are invalid.
+
+    Args:
+        stats: the statistics, as from `statistics`.
+
+    Returns:
+        The warning, or None.
+    """
     fraction = stats.get("invalid_fraction", 0.0)
     if fraction <= INVALID_WARN_FRACTION:
         return None
@@ -206,6 +247,13 @@ def _status_scatter(ax, x, y, names, **kw):
 
 
 def plot_histograms(cols, path):
+    """Save four outcome histograms (total impulse, retrieval time, minimum tension, peak
+    |alpha - pi|) of the reached and slack samples.
+
+    Args:
+        cols: the columns, as from `load`.
+        path: the PNG file to write.
+    """
     fig = figure_for_file(figsize=(10, 7), layout="constrained")
     axes = fig.subplots(2, 2)
     status = np.asarray(cols["status"])
@@ -235,6 +283,12 @@ def plot_histograms(cols, path):
 
 
 def plot_impulse_vs_tension(cols, path):
+    """Save the total impulse against the minimum tension, one colour per status.
+
+    Args:
+        cols: the columns, as from `load`.
+        path: the PNG file to write.
+    """
     fig = figure_for_file(figsize=(7, 5), layout="constrained")
     ax = fig.subplots()
     _status_scatter(
@@ -251,9 +305,18 @@ def plot_impulse_vs_tension(cols, path):
 
 
 def plot_map(cols, x, y, color, path):
-    """Samples in the (x, y) plane of two inputs, coloured by the outcome `color`: dots
-    for the samples that reached the final length, crosses for slack ones (their value
-    at the slack stop), grey for failed and invalid ones."""
+    """Save the samples in the (x, y) plane of two inputs, coloured by an outcome.
+
+    Dots for the samples that reached the final length, crosses for slack ones (their
+    value at the slack stop), grey for failed and invalid ones.
+
+    Args:
+        cols: the columns, as from `load`.
+        x: the column on the horizontal axis.
+        y: the column on the vertical axis.
+        color: the outcome column colouring the points.
+        path: the PNG file to write.
+    """
     import matplotlib.colors as mcolors
 
     fig = figure_for_file(figsize=(7, 5.5), layout="constrained")
@@ -322,6 +385,17 @@ def _table(header, rows) -> str:
 
 
 def render(stats: dict, meta: dict, figures: dict, inputs: list[str]) -> str:
+    """The Markdown of report.md.
+
+    Args:
+        stats: the statistics, as from `statistics`.
+        meta: the sweep metadata, as from `load`.
+        figures: {caption: file name} of the figures to include.
+        inputs: the dispersed fields.
+
+    Returns:
+        The Markdown text.
+    """
     spec = meta.get("spec", {})
     versions = meta.get("versions", {})
     st = stats["status_counts"]
@@ -405,19 +479,48 @@ def write_report(
     color: str = "impulse_total_Ns",
     worst: int = 5,
 ) -> Path:
-    """Write report.md, summary.json and the PNGs for the store (or Parquet file) at
-    `path` into `out` (default: path/_report).  x, y: the two inputs of the map (default:
-    the first two dispersed fields); color: the outcome column colouring it.  For a single
-    Parquet file the default folder is `_<file stem>_report` beside it.  Raises
-    `ReportError` (one line) when `out` cannot be created, and `StoreError` when the
-    store is damaged."""
+    """Write report.md, summary.json and the PNGs of a sweep store (or Parquet file).
+
+    Args:
+        path: a store's folder, or a Parquet file.
+        out: the report's folder (default: path/_report; for a single Parquet file
+            `_<file stem>_report` beside it).
+        x: the first input of the map (default: the first dispersed field not given).
+        y: the second input of the map (default likewise).
+        color: the outcome column colouring the map.
+        worst: the rows of each worst-case table.
+
+    Returns:
+        The path of report.md.
+
+    Raises:
+        ReportError: (one line) `x`, `y` or `color` is not a column, or `out` cannot be
+            created or written.
+        StoreError: the store is damaged or cannot be read.
+    """
     return write_report_and_statistics(path, out, x=x, y=y, color=color, worst=worst)[0]
 
 
 def write_report_and_statistics(
     path, out=None, *, x=None, y=None, color="impulse_total_Ns", worst=5
 ):
-    """`write_report`, returning (path of report.md, the statistics)."""
+    """`write_report`, also returning the statistics.
+
+    Args:
+        path: as in `write_report`.
+        out: as in `write_report`.
+        x: as in `write_report`.
+        y: as in `write_report`.
+        color: as in `write_report`.
+        worst: as in `write_report`.
+
+    Returns:
+        (the path of report.md, the statistics as from `statistics`).
+
+    Raises:
+        ReportError: as in `write_report`.
+        StoreError: as in `write_report`.
+    """
     path = Path(path)
     cols, meta = load(path)
     inputs = [k for k in meta.get("inputs", []) if k in cols]

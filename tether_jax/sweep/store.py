@@ -201,8 +201,17 @@ def _units(columns: dict) -> dict[str, str]:
 
 
 def to_table(columns: dict, spec=None):
-    """Columns (as returned by `sweep.run_chunk`) as a `pyarrow.Table`, with the spec, its
-    hash, the units and the versions in the schema metadata."""
+    """A chunk's columns as a `pyarrow.Table`, with the sweep metadata in its schema.
+
+    Args:
+        columns: {name: column}, as returned by `sweep.run_chunk`.
+        spec: the `SweepSpec`, or None.
+
+    Returns:
+        The table; its schema metadata (keys prefixed `META_PREFIX`) holds the format, the
+        versions and the units of the summary and step-count columns, and with a `spec`
+        also the spec (JSON), its hash and the dispersed fields (`inputs`).
+    """
     import pyarrow as pa
 
     schema = _schema(columns)
@@ -223,7 +232,15 @@ def to_table(columns: dict, spec=None):
 
 
 def table_metadata(table) -> dict:
-    """The sweep metadata of a table or Parquet schema (spec decoded from JSON)."""
+    """The sweep metadata of a table or Parquet schema.
+
+    Args:
+        table: a `pyarrow.Table` or `pyarrow.Schema`.
+
+    Returns:
+        {name: value} of the metadata keys prefixed `META_PREFIX` (prefix removed); spec,
+        versions, units and inputs decoded from JSON, the others as strings.
+    """
     import pyarrow as pa
 
     schema = table if isinstance(table, pa.Schema) else table.schema
@@ -237,8 +254,17 @@ def table_metadata(table) -> dict:
 
 
 class SweepStore:
-    """A sweep's results folder.  Writers use `create_or_resume` (exclusive, validates and
-    recovers); readers use `open` and `read` (manifest-listed parts only)."""
+    """A sweep's results folder.
+
+    Writers use `create_or_resume` (exclusive, validates and recovers); readers use `open`
+    and `read` (manifest-listed parts only).  A writer is a context manager that releases
+    its lock on exit (`close`).
+
+    Attributes:
+        path: the store's folder.
+        manifest: the manifest (a dict, as in `_manifest.json`).
+        repaired: the damaged parts this writer moved aside (their samples to recompute).
+    """
 
     def __init__(self, path: Path, manifest: dict, lock=None):
         self.path = Path(path)
@@ -249,7 +275,18 @@ class SweepStore:
     # ---- opening ---------------------------------------------------------------------
     @classmethod
     def open(cls, path) -> SweepStore:
-        """Open an existing store for reading."""
+        """Open an existing store for reading.
+
+        Args:
+            path: the store's folder.
+
+        Returns:
+            The `SweepStore` (read-only: no lock).
+
+        Raises:
+            StoreError: `path` is not a folder, has no manifest, or its manifest is
+                damaged or of another format.
+        """
         path = Path(path)
         if not path.is_dir():
             raise StoreError(f"{path}: no such sweep store (not a folder)")
@@ -257,10 +294,23 @@ class SweepStore:
 
     @classmethod
     def create_or_resume(cls, path, spec) -> SweepStore:
-        """Open `path` for writing `spec`: create it (missing or empty folder) or resume it
-        (it holds the same sweep).  Raises `StoreError`, changing nothing, when the path is
-        a file, a non-empty folder that is not a store, a store of a different sweep, a
-        damaged store, or one being written by another process."""
+        """Open `path` for writing `spec`: create it or resume it.
+
+        A missing or empty folder is created; a store of the same sweep is resumed (temp
+        files deleted, damaged parts moved aside, complete unlisted parts adopted).
+
+        Args:
+            path: the store's folder.
+            spec: the `SweepSpec` to write.
+
+        Returns:
+            The `SweepStore`, holding the store's lock.
+
+        Raises:
+            StoreError: changing nothing, when the path is a file, a non-empty folder that
+                is not a store, a store of a different sweep, a damaged store, or one
+                being written by another process (or cannot be created or written).
+        """
         path = Path(path)
         if path.exists() and not path.is_dir():
             raise StoreError(f"{path}: exists and is not a folder; choose another output path")
@@ -319,6 +369,7 @@ class SweepStore:
             raise
 
     def close(self) -> None:
+        """Release the writer's lock (nothing for a reader)."""
         _release(self._lock)
         self._lock = None
 
@@ -331,15 +382,21 @@ class SweepStore:
     # ---- state -----------------------------------------------------------------------
     @property
     def parts(self) -> list[dict]:
+        """The manifest's entries of the committed parts (file, rows, bytes, sha256,
+        samples as [start, stop) runs, invalid)."""
         return self.manifest["parts"]
 
     @property
     def n_rows(self) -> int:
+        """The rows (samples) in the committed parts."""
         return int(sum(p["rows"] for p in self.parts))
 
     def invalid_rows(self) -> int:
-        """Rows with status INVALID_INPUT (counted per part in the manifest; read from the
-        part's status column for a part listed without the count)."""
+        """The rows with status INVALID_INPUT.
+
+        Counted per part in the manifest; read from the part's status column for a part
+        listed without the count.
+        """
         return int(sum(self._invalid_of(p) for p in self.parts))
 
     def _invalid_of(self, part: dict) -> int:
@@ -351,18 +408,31 @@ class SweepStore:
         return _count_invalid(status.to_numpy())
 
     def done_samples(self) -> np.ndarray:
-        """Sorted indices of the samples in committed parts."""
+        """The sorted indices (int64) of the samples in committed parts."""
         if not self.parts:
             return np.zeros(0, dtype=np.int64)
         return np.sort(np.concatenate([_from_runs(p["samples"]) for p in self.parts]))
 
     @property
     def spec(self):
+        """The manifest's spec as a `SweepSpec`."""
         return SweepSpec.from_dict(self.manifest["spec"], source=str(self.path / MANIFEST))
 
     # ---- writing ---------------------------------------------------------------------
     def commit(self, columns: dict, spec) -> str:
-        """Write one chunk atomically and list it in the manifest; returns the file name."""
+        """Write one chunk atomically and list it in the manifest.
+
+        Args:
+            columns: the chunk's columns, as returned by `sweep.run_chunk`.
+            spec: the `SweepSpec` (written to the part's metadata).
+
+        Returns:
+            The part's file name.
+
+        Raises:
+            StoreError: the store is opened read-only, or the chunk repeats samples
+                (within itself or already in the store).
+        """
         import pyarrow.parquet as pq
 
         if self._lock is None:
@@ -505,10 +575,21 @@ class SweepStore:
 
     # ---- reading ---------------------------------------------------------------------
     def read(self, columns=None):
-        """All committed rows as one `pyarrow.Table`, sorted by sample, with the manifest's
-        spec and versions in its schema metadata.  Each part's bytes are checked against
-        the manifest (size, SHA-256) as they are read: a damaged store raises `StoreError`
-        naming every damaged part."""
+        """All committed rows as one `pyarrow.Table`, sorted by sample.
+
+        Each part's bytes are checked against the manifest (size, SHA-256) as they are read.
+
+        Args:
+            columns: the columns to read (None: all).
+
+        Returns:
+            The table, with the manifest's spec, spec hash and versions in its schema
+            metadata.
+
+        Raises:
+            StoreError: a damaged store (naming every damaged part, or a part that cannot
+                be decoded, or duplicate samples), or a store that holds no results yet.
+        """
         import pyarrow as pa
 
         tables, problems = [], []
@@ -535,8 +616,11 @@ class SweepStore:
         return table.replace_schema_metadata(meta)
 
     def verify(self) -> None:
-        """Check every listed part against its recorded size and SHA-256; raise
-        `StoreError` naming every damaged part."""
+        """Check every listed part against its recorded size and SHA-256.
+
+        Raises:
+            StoreError: naming every damaged part.
+        """
         problems = [
             f"{p['file']} {why}"
             for p in self.parts
@@ -562,7 +646,17 @@ def _parse_part(folder: Path, name: str, data: bytes, columns=None):
 
 
 def read_results(path):
-    """The results of a sweep store folder (or a single Parquet file) as a pyarrow Table."""
+    """The results of a sweep store folder (or a single Parquet file).
+
+    Args:
+        path: a store's folder, or a Parquet file.
+
+    Returns:
+        A `pyarrow.Table` (a store's: see `SweepStore.read`).
+
+    Raises:
+        StoreError: the file cannot be read, or the folder is not a readable store.
+    """
     import pyarrow.parquet as pq
 
     path = Path(path)
