@@ -144,7 +144,8 @@ def run_preset(
     """Simulate a preset scenario with the paper's parameters and write its results.
 
     Args:
-        name: a scenario name (`tether_jax.SCENARIOS`).  config: the solver settings.
+        name: a scenario name (`tether_jax.SCENARIOS`).
+        config: the solver settings.
         out: folder; the results go to out/<name>/: summary.json, history.csv, <name>.png.
         printed_equations: the paper's printed coefficients instead of the errata (the
             scenario's own slack criterion kept).
@@ -172,6 +173,15 @@ def run_preset(
 
 
 def format_summary(s: dict) -> str:
+    """A summary as aligned text lines, as printed by `reproduce`.
+
+    Args:
+        s: a JSON summary (`summary_to_json`).
+
+    Returns:
+        The lines (status, retrieval time, orbits, impulses, minimum tensions, slack
+        length, peak angles, solver steps), joined by newlines.
+    """
     imp = s["impulse_Ns"]
     rows = [
         ("status", s["status"]),
@@ -198,7 +208,15 @@ def _fmt_opt(v, unit, fmt):
 
 
 def extras(config: SolverConfig) -> dict:
-    """Side runs quoted in the notes (Fig. 3 under the other slack criteria)."""
+    """The side runs quoted in the notes: Fig. 3 under the other slack criteria.
+
+    Args:
+        config: the solver settings.
+
+    Returns:
+        {"fig3_end_strain": slack length [m], "fig3_linear": slack length [m]} (None
+        where the run does not go slack).
+    """
     out = {}
     for key, crit in (("fig3_end_strain", "end_strain"), ("fig3_linear", "linear")):
         sc = get_scenario("fig3", options=ModelOptions(slack_criterion=crit))
@@ -223,7 +241,17 @@ def _fmt(v) -> str:
 
 
 def render(summaries: dict, figures: dict, extras: dict | None = None) -> str:
-    """Markdown report from {scenario: summary_json}."""
+    """The Markdown of the reproduction report.
+
+    Args:
+        summaries: {scenario: JSON summary}.
+        figures: {scenario: the figure's path, relative to the report}.
+        extras: the side runs (`extras`) filled into the notes.
+
+    Returns:
+        The Markdown text: per scenario of `PAPER` in `summaries`, the paper-vs-ours table
+        and its notes.
+    """
     lines = [
         "# Reproduction of the paper's retrievals",
         "",
@@ -281,7 +309,8 @@ def reproduce(
 
     Args:
         config: the solver settings (default `SolverConfig()`, as the committed report).
-        out: the figures' folder.  report: the Markdown report to write.
+        out: the figures' folder.
+        report: the Markdown report to write.
         readme: the README whose table block to refresh (None, or a missing file: none).
         printed_equations: the paper's printed coefficients instead of the errata.
 
@@ -311,7 +340,14 @@ README_START, README_END = "<!-- reproduction:start -->", "<!-- reproduction:end
 
 
 def readme_table(summaries: dict) -> str:
-    """The compact paper-vs-ours table quoted in the README (generated)."""
+    """The compact paper-vs-ours table quoted in the README (generated).
+
+    Args:
+        summaries: {scenario: JSON summary}.
+
+    Returns:
+        The Markdown table: the first three quantities of each scenario of `PAPER`.
+    """
     rows = ["| scenario | quantity | paper | ours |", "|---|---|---|---|"]
     for name, items in PAPER.items():
         if name not in summaries:
@@ -323,6 +359,14 @@ def readme_table(summaries: dict) -> str:
 
 
 def update_readme(path: Path, summaries: dict) -> None:
+    """Replace the README's table between `README_START` and `README_END` by `readme_table`.
+
+    Nothing is written when either marker is missing.
+
+    Args:
+        path: the README.
+        summaries: {scenario: JSON summary}.
+    """
     text = path.read_text()
     if README_START not in text or README_END not in text:
         return

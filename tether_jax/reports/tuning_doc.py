@@ -25,11 +25,21 @@ SPECS = {
 class TuningReportSettings:
     """How `run_scenario` trains and evaluates (the `tune-report` command's options).
 
-    specs: sweep spec per scenario (default `SPECS`); train, iterations, learning_rate,
-    cvar: as `tether_jax.tune`; holdout: held-out cases; rtol, atol: the training solve's
-    tolerances (recorded); L_final [m]: shorter retrievals (None: the spec's); chunk: the
-    held-out batch size; work: the checkpoints folder; figures: plots and summary.json
-    per scenario; progress: print the iterations and the held-out progress."""
+    Attributes:
+        specs: the sweep spec per scenario (default `SPECS`).
+        train: as in `tether_jax.tune`.
+        iterations: as in `tether_jax.tune`.
+        learning_rate: as in `tether_jax.tune`.
+        cvar: as in `tether_jax.tune`.
+        holdout: the held-out cases.
+        rtol: the training solve's relative tolerance (recorded).
+        atol: the training solve's absolute tolerance (recorded).
+        L_final: shorter retrievals [m] (None: the spec's).
+        chunk: the held-out batch size.
+        work: the checkpoints folder.
+        figures: the folder of the plots and summary.json per scenario.
+        progress: print the iterations and the held-out progress.
+    """
 
     specs: dict = dataclasses.field(default_factory=lambda: dict(SPECS))
     train: int = 8
@@ -46,7 +56,15 @@ class TuningReportSettings:
     progress: bool = True
 
     def record(self, scenario: str) -> dict:
-        """The settings of one scenario as recorded in its summary.json."""
+        """The settings of one scenario as recorded in its summary.json.
+
+        Args:
+            scenario: a key of `specs`.
+
+        Returns:
+            {scenario, spec, train, iterations, learning_rate, holdout, train_rtol,
+            train_atol, L_final}.
+        """
         return {
             "scenario": scenario,
             "spec": self.specs[scenario],
@@ -67,9 +85,10 @@ def run_scenario(
     held-out cases; writes the figures folder's summary.json and loss_history.png.
 
     Args:
-        settings: what to train and evaluate.  scenario: "fig4" or "fig2".
-        objective, config: the loss and the differentiable solve (`tuning.Objective`,
-            `tuning.GradConfig`).
+        settings: what to train and evaluate.
+        scenario: "fig4" or "fig2".
+        objective: the loss (`tuning.Objective`).
+        config: the differentiable solve (`tuning.GradConfig`).
 
     Returns:
         The summary written to <figures>/<scenario>/summary.json.
@@ -570,7 +589,16 @@ def _scenario_section(scenario: str, s: dict | None, figures: Path, report: Path
 
 
 def write_report(report: Path, figures: Path, bench: Path | None = None) -> Path:
-    """Render docs/tuning.md (`render_report`) and write it to `report`; returns the path."""
+    """Render docs/tuning.md (`render_report`) and write it to `report`.
+
+    Args:
+        report: the Markdown file to write.
+        figures: the folder of the per-scenario summary.json files.
+        bench: the gradient benchmark JSON (default benchmarks/results/gradients.json).
+
+    Returns:
+        `report`.
+    """
     text = render_report(report, figures, bench)
     report.parent.mkdir(parents=True, exist_ok=True)
     write_bytes_atomic(report, text.encode())
@@ -578,8 +606,18 @@ def write_report(report: Path, figures: Path, bench: Path | None = None) -> Path
 
 
 def render_report(report: Path, figures: Path, bench: Path | None = None) -> str:
-    """docs/tuning.md from the per-scenario summary.json files under `figures` and the
-    gradient benchmark JSON `bench` (paths in the text are relative to `report`)."""
+    """The text of docs/tuning.md.
+
+    Args:
+        report: the Markdown file the text is for (paths in the text are relative to it).
+        figures: the folder of the per-scenario summary.json files (a scenario without
+            one is marked "Not computed yet").
+        bench: the gradient benchmark JSON (default benchmarks/results/gradients.json;
+            a missing file is marked "Not measured yet").
+
+    Returns:
+        The Markdown text.
+    """
     bench = Path("benchmarks/results/gradients.json") if bench is None else bench
     intro = _INTRO.replace(
         "{objective_table}", _table(("term", "definition", "weight"), _OBJECTIVE_ROWS)
