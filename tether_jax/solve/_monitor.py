@@ -4,11 +4,15 @@ The tension at 250 m oscillates with the stiff C2 mode (period ~1e-4 rad): a sav
 grid cannot see its extremes, and saving every step costs O(steps) memory per
 trajectory (prohibitive in a batch).  `MonitoredSolver` wraps any adaptive diffrax
 solver and, after each step, replaces the monitor entries of y1 by
-min/max(monitor(y0), value(y)) over y at the step end and at three interior
-points of the solver's dense output (the interpolant of Dopri5/8 and Tsit5 is of
-high order, so this resolves an oscillation whose period spans a few steps to about
-1 %).  Their vector field is zero and their error
-estimate is zero, so they neither drive the step size nor perturb FSAL stages.
+min/max(monitor(y0), value(y)) over y at the step end and at the interior points
+`SUBSAMPLES` of the solver's dense output (the interpolant of Dopri5/8 and Tsit5 is of
+high order, so this resolves an oscillation whose period spans a few steps; how closely
+is checked by runs with different step sequences agreeing on the sampled minimum
+tension: tests/test_simulation.py, `test_vmap_batch_equals_python_loop`, and
+tests/test_sweep.py, `test_batched_matches_unbatched_simulate`).  The quasi-static
+model, with no fast oscillation left in its state, samples the step ends only
+(`resolves_fast_mode`).  Their vector field is zero and their error estimate is zero,
+so they neither drive the step size nor perturb FSAL stages.
 """
 
 from __future__ import annotations

@@ -59,13 +59,31 @@ from ._status import Status
 class SolverConfig(eqx.Module):
     """Integrator choice.  Defaults chosen from benchmarks/solvers.py (see docs/performance.md).
 
-    solver: an adaptive diffrax solver, or one of the names in `SOLVERS`.
-    segment_steps: a single `simulate` integrates in segments of this many steps, each
-        continued exactly where the last one stopped (the same steps, bit for bit, as one
-        solve), so that it can report its progress between them; `max_steps` then counts
-        whole segments (rounded up).  `simulate_batch` runs one segment.
-    progress: show the progress of a single `simulate` (a bar on a terminal, a few plain
-        lines otherwise); host-side only, it does not change the compiled program."""
+    Attributes:
+        solver: an adaptive diffrax solver, or one of the names in `SOLVERS` (converted by
+            `as_solver`).
+        rtol: the PID step-size controller's relative tolerance (> 0).
+        atol: its absolute tolerance (> 0).
+        max_steps: the step budget (static, >= 1); a run that exhausts it ends with
+            `Status.SOLVER_FAILURE`.
+        n_save: the points of the saved uniform theta grid of `Result.history` (static,
+            >= 2).
+        t1_factor: integrate to t1 = t1_factor times the schedule's nominal retrieval angle
+            (> 0).
+        progress: show the progress of a single `simulate` (a bar on a terminal, a few
+            plain lines otherwise); host-side only, it does not change the compiled
+            program.
+        segment_steps: a single `simulate` integrates in segments of this many steps
+            (static, >= 1), each continued exactly where the last one stopped (the same
+            steps, bit for bit, as one solve), so that it can report its progress between
+            them; `max_steps` then counts whole segments (rounded up).  `simulate_batch`
+            runs one segment.
+
+    Raises:
+        ValueError: at construction, an unknown solver name, a concrete tolerance or
+            t1_factor <= 0, or a step count or n_save that is not an integer >= its
+            minimum.
+    """
 
     solver: Any = eqx.field(default_factory=LoopedDopri8, converter=lambda s: as_solver(s))
     rtol: float = 1e-6
@@ -90,13 +108,18 @@ class SolverConfig(eqx.Module):
 class Result(eqx.Module):
     """Outcome of one retrieval (or a batch, with a leading axis on every leaf).
 
-    `history` holds arrays on a uniform theta grid (rows after the end are NaN):
-    theta [rad], t [s], L [m], alpha_minus_pi, gamma [rad], A1..C2 [-],
-    T_alpha, T_gamma, T_c [N], tension_shuttle, tension_subsatellite [N] and
-    tension_swing_shuttle, tension_swing_subsatellite [N] (the amplitude of the fast
-    longitudinal oscillation about them in the quasi-static model; 0 in the full model,
-    whose tensions include it).
-    `summary` holds scalars (SI); `status` a `Status` code; `final_state` y at the end.
+    Attributes:
+        status: a `Status` code (int32).
+        summary: scalars (SI), named and with the units of `SUMMARY_UNITS`
+            (handover_length_m only in the two-phase quasi-static model).
+        history: arrays on a uniform theta grid of `SolverConfig.n_save` points (rows
+            after the end are NaN): theta [rad], t [s], L [m], alpha_minus_pi, gamma
+            [rad], A1..C2 [-], T_alpha, T_gamma, T_c [N], tension_shuttle,
+            tension_subsatellite [N] and tension_swing_shuttle, tension_swing_subsatellite
+            [N] (the amplitude of the fast longitudinal oscillation about them in the
+            quasi-static model; 0 in the full model, whose tensions include it).
+        final_state: the state y at the end (without the monitors).
+        stats: the solver's num_steps, num_accepted_steps and num_rejected_steps.
     """
 
     status: jax.Array
@@ -122,11 +145,20 @@ def _history(sys: System, ts, ys):
 
 
 def inputs_valid(params: Params, scenario: Scenario):
-    """True when the inputs can be integrated (jit-safe): every floating leaf of params
-    and scenario finite, the parameters physical (`params.params_valid`), and a finite,
-    positive nominal retrieval angle.  The compiled solve reports INVALID_INPUT
-    otherwise, without integrating (values built with `eqx.tree_at` skip the checks
-    of the constructors)."""
+    """Whether the inputs can be integrated (jit-safe).
+
+    The compiled solve reports INVALID_INPUT otherwise, without integrating (values built
+    with `eqx.tree_at` skip the checks of the constructors).
+
+    Args:
+        params: the physical parameters.
+        scenario: the scenario.
+
+    Returns:
+        A boolean scalar: every floating leaf of params and scenario finite, the
+        parameters physical (`params_valid`), and a finite, positive nominal retrieval
+        angle.
+    """
     leaves = [x for x in jax.tree.leaves((params, scenario)) if eqx.is_inexact_array(x)]
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
     theta = scenario.schedule.nominal_theta(params)
@@ -150,9 +182,19 @@ _DT0 = 1e-3  # first step [rad]
 
 
 class Carry(eqx.Module):
-    """Where an integration phase stands: everything needed to continue it exactly
-    (the state, the next step size, the step-size controller's and the solver's own
-    states) plus the step counts so far."""
+    """Where an integration phase stands: everything needed to continue it exactly.
+
+    Attributes:
+        t: theta reached [rad].
+        y: the state there (with the monitors).
+        dt: the next step size [rad].
+        controller_state: the step-size controller's state.
+        solver_state: the solver's own state (e.g. the FSAL stage).
+        made_jump: diffrax's flag of a discontinuity at `t`.
+        num_steps: the steps so far.
+        num_accepted_steps: the accepted steps so far.
+        num_rejected_steps: the rejected steps so far.
+    """
 
     t: jax.Array
     y: jax.Array
@@ -243,7 +285,16 @@ def _integrate(sys: System, carry: Carry, t1, ts, cfg: SolverConfig, event, max_
 
 
 class Segment(eqx.Module):
-    """What one call of `_integrate` produced, reduced to what the caller needs."""
+    """What one call of `_integrate` produced, reduced to what the caller needs.
+
+    Attributes:
+        carry: the `Carry` at its end.
+        ts: the grid rows this call saved (inf: not reached).
+        ys: the states at those rows.
+        event_mask: one boolean per event of the phase (reached, slack, and the
+            hand-over in a two-phase first phase).
+        result: the `diffrax.RESULTS` of the call.
+    """
 
     carry: Carry
     ts: jax.Array  # the grid rows this call saved (inf: not reached)
@@ -342,15 +393,20 @@ def _finish(sys: System, ts, ys_grid, seg: Segment, valid):
 
 
 def solve(params: Params, scenario: Scenario, cfg: SolverConfig):
-    """The pure solve of one retrieval, without checks or progress: (status, summary,
-    history, final_state, stats).  jit/vmap/grad-safe, one compiled program; what
-    `simulate_batch` vmaps, and `simulate` takes the same steps in segments.  Invalid
-    inputs (NaN, non-physical values) give `Status.INVALID_INPUT` without integrating.
+    """The pure solve of one retrieval, without checks or progress.
+
+    jit/vmap/grad-safe, one compiled program; what `simulate_batch` vmaps, and `simulate`
+    takes the same steps in segments.  Invalid inputs (NaN, non-physical values) give
+    `Status.INVALID_INPUT` without integrating.
 
     Args:
-        params, scenario: as `simulate` (array leaves; Python floats are static under
+        params: as in `simulate` (array leaves; Python floats are static under
             `eqx.filter_jit`, so pass arrays to avoid a recompile per value).
+        scenario: as in `simulate` (likewise).
         cfg: a `SolverConfig` (its `progress` is ignored).
+
+    Returns:
+        (status, summary, history, final_state, stats), the fields of a `Result`.
     """
     if model_for(scenario.options).two_phase:
         return _solve_two_phase(params, scenario, cfg)
@@ -542,8 +598,9 @@ def simulate(
     Args:
         params: physical parameters (SI), e.g. `tether_jax.paper_params()`.
         scenario: a `Scenario` (e.g. `tether_jax.get_scenario("fig2")`).
-        config: a `SolverConfig`; keyword overrides (solver=, rtol=, atol=,
-            max_steps=, n_save=, progress=) replace its fields.
+        config: a `SolverConfig` (default `SolverConfig()`).
+        **overrides: `SolverConfig` fields (solver=, rtol=, atol=, max_steps=, n_save=,
+            t1_factor=, progress=, segment_steps=) that replace those of `config`.
 
     Returns:
         `Result` with status, summary (SI scalars), history and solver statistics.
@@ -578,8 +635,13 @@ def simulate(
 
 
 def stack(trees):
-    """Stack a sequence of equal-structure pytrees (Params, Scenario, ...) along a new
-    leading axis.
+    """Stack a sequence of equal-structure pytrees along a new leading axis.
+
+    Args:
+        trees: the pytrees (Params, Scenario, ...), variants of one object.
+
+    Returns:
+        One pytree whose array leaves have a leading batch axis (jnp arrays).
 
     Raises:
         ValueError: an empty sequence, or trees of different structure.
@@ -605,14 +667,30 @@ def simulate_batch(
     config: SolverConfig | None = None,
     **overrides,
 ) -> Result:
-    """`simulate` under `jax.vmap`: every array leaf of the batched pytree(s) carries a
-    leading batch axis (build them with `stack`).  Each member gets its own status;
-    a failing member never raises or spoils the others (adaptive steps run in lockstep,
-    so the batch costs about N x the slowest member).
+    """`simulate` under `jax.vmap`.
+
+    Every array leaf of the batched pytree(s) carries a leading batch axis (build them
+    with `stack`).  Each member gets its own status; a failing member never raises or
+    spoils the others (adaptive steps run in lockstep, so a batch costs about N times the
+    slowest member's steps: docs/performance.md, "Batches").  Runs one segment of
+    `max_steps` and shows no progress.
+
+    Args:
+        params: physical parameters (SI), batched when `batch_params`.
+        scenario: a `Scenario`, batched when `batch_scenario`.
+        batch_params: `params` carries the batch axis.
+        batch_scenario: `scenario` carries the batch axis.
+        config: a `SolverConfig` (default `SolverConfig()`).
+        **overrides: `SolverConfig` fields that replace those of `config`.
+
+    Returns:
+        A `Result` with a leading batch axis on every leaf.
 
     Raises:
-        TypeError, ValueError: as `simulate`; also when a batched input has no batch
-            axis or the batch sizes of params and scenario differ.
+        TypeError: as in `simulate`.
+        ValueError: as in `simulate`; also when nothing is batched, a batched input has
+            no batch axis (or leaves of different batch sizes), or the batch sizes of
+            params and scenario differ.
     """
     _check_types(params, scenario)
     cfg = _config(config, overrides)

@@ -12,14 +12,26 @@ import numpy as np
 def as_solver(solver, *, differentiable: bool = False):
     """A diffrax solver from a name in `SOLVERS` (or an adaptive solver, unchanged).
 
-    differentiable: for a solve that is differentiated (`tuning.GradConfig`): names map to
-    diffrax's own steps (`GRAD_SOLVERS`), and a looped solver becomes the diffrax solver
-    of the same tableau.  The looped step is for forward solves only: reverse mode
-    recomputes each step from checkpoints, the recomputed looped step is not bit for
-    bit its forward pass (XLA fuses the two programs differently), and on this stiff
-    problem the step-size controller's accept/reject decisions then diverge between
-    the passes (gradients off by up to 100 %, docs/performance.md); diffrax's stage loop
-    recomputes exactly."""
+    The looped step is for forward solves only: reverse mode recomputes each step from
+    checkpoints, the recomputed looped step is not bit for bit its forward pass (XLA
+    fuses the two programs differently), and on this stiff problem the step-size
+    controller's accept/reject decisions then diverge between the passes, so the
+    gradient is wrong (found by the finite-difference gradient test of
+    tests/test_tuning.py; docs/api.md, `GRAD_SOLVERS`); diffrax's stage loop recomputes
+    exactly.
+
+    Args:
+        solver: a name in `SOLVERS` (any case), or an adaptive diffrax solver instance.
+        differentiable: for a solve that is differentiated (`tuning.GradConfig`): names
+            map to diffrax's own steps (`GRAD_SOLVERS`), and a looped solver becomes the
+            diffrax solver of the same tableau.
+
+    Returns:
+        A diffrax solver instance.
+
+    Raises:
+        ValueError: an unknown name, or not an adaptive diffrax solver.
+    """
     table = GRAD_SOLVERS if differentiable else SOLVERS
     if isinstance(solver, str):
         try:
@@ -102,8 +114,10 @@ class _LoopedRK:
 
 
 class LoopedDopri8(_LoopedRK, diffrax.Dopri8):
-    """diffrax's Dopri8 (8th order, 7th-order error, 8th-order dense output) with the
-    stage combination of `_LoopedRK`: the package's default solver."""
+    """diffrax's Dopri8 with the stage combination of `_LoopedRK`: the package's default.
+
+    8th order, an embedded 7th-order error estimate, 8th-order dense output (diffrax's).
+    """
 
 
 class LoopedTsit5(_LoopedRK, diffrax.Tsit5):
