@@ -45,7 +45,15 @@ _W = 0.5 * _GL_WEIGHTS
 
 
 def atmospheric_density(altitude_m):
-    """Density [kg/m^3] at geometric altitude [m] (Vallado's exponential model)."""
+    """The atmospheric density of Vallado's exponential model (`DENSITY_TABLE`).
+
+    Args:
+        altitude_m: geometric altitude [m] (scalar or array; below the first and above
+            the last base altitude, that row's exponential is extrapolated).
+
+    Returns:
+        The density [kg/m^3], the shape of `altitude_m`.
+    """
     h_km = jnp.asarray(altitude_m) / 1e3
     # compare_all: one vectorized comparison with the 28 nodes, not a sequential search
     nodes = jnp.asarray(_H0_KM)
@@ -56,11 +64,18 @@ def atmospheric_density(altitude_m):
 
 
 def tether_frame(alpha, gamma):
-    """Unit vectors i, j, k of the tether frame in orbital-frame components (x0, y0, z0).
+    """The unit vectors of the tether frame in orbital-frame components (x0, y0, z0).
 
     Rotation by alpha about x0 (pitch), then gamma about the new z (roll):
     j = c(g)(c(a) y0 + s(a) z0) - s(g) x0, i = c(g) x0 + s(g)(c(a) y0 + s(a) z0),
     k = -s(a) y0 + c(a) z0, so that dj/dalpha = c(g) k and dj/dgamma = -i (Eq. 5).
+
+    Args:
+        alpha: pitch [rad].
+        gamma: roll [rad].
+
+    Returns:
+        (i, j, k), each (3,).
     """
     sa, ca, sg, cg = jnp.sin(alpha), jnp.cos(alpha), jnp.sin(gamma), jnp.cos(gamma)
     i = jnp.stack([cg, sg * ca, sg * sa])
@@ -116,7 +131,21 @@ def _relative_velocity(p: Params, kin, r_rel, v_rel_inertial):
 
 
 def aerodynamic_forces(p: Params, orbit: Orbit, theta, q, qd, eta_p, L, opt: ModelOptions):
-    """Nondimensional generalized aerodynamic forces P (8,), each in its row's scaling."""
+    """The nondimensional generalized aerodynamic forces P of A1-A8.
+
+    Args:
+        p: the physical parameters.
+        orbit: the shuttle's orbit at theta.
+        theta: true anomaly [rad] (the argument of latitude).
+        q: the coordinates (8,).
+        qd: q' (8,).
+        eta_p: eta'.
+        L: the unstretched length [m].
+        opt: `ModelOptions` (`tether_drag` adds the tether's drag).
+
+    Returns:
+        P (8,), each entry in its row's scaling.
+    """
     kin = _kinematics(p, orbit, theta, q, qd, eta_p, L)
     i, j, k = kin["i"], kin["j"], kin["k"]
     ell, thetadot = kin["ell"], kin["thetadot"]

@@ -33,11 +33,16 @@ def residual(qdd, eta_pp, q, qd, eta_p, nd: NDGroups, forces, opt: ModelOptions)
     """LHS - RHS of Eqs. (A1)-(A8).
 
     Args:
-        qdd: q'' (8,).  eta_pp: eta''.  q, qd: q, q' (8,).  eta_p: eta'.
+        qdd: q'' (8,).
+        eta_pp: eta''.
+        q: the coordinates (8,).
+        qd: q' (8,).
+        eta_p: eta'.
         nd: nondimensional groups (nu, omega_c^2, Omega^2, F, G).
         forces: P_i + S_i (8,), nondimensional generalized forces on the right-hand
             sides, in each row's own scaling (entry 7 is (P_c2 + S_c2)_mod).
         opt: structural options (printed vs corrected coefficients).
+
     Returns:
         (8,) residual; zero when (qdd, eta_pp) satisfy the equations of motion.
     """
@@ -198,7 +203,20 @@ def residual(qdd, eta_pp, q, qd, eta_p, nd: NDGroups, forces, opt: ModelOptions)
 
 
 def solve_accelerations(q, qd, eta_p, nd: NDGroups, forces, opt: ModelOptions, eta_pp=0.0):
-    """q'' from A1-A8 for a prescribed eta'' (fixed-length or open-loop length law)."""
+    """q'' from A1-A8 for a prescribed eta'' (fixed-length or open-loop length law).
+
+    Args:
+        q: the coordinates (8,).
+        qd: q' (8,).
+        eta_p: eta'.
+        nd: nondimensional groups.
+        forces: P_i + S_i (8,), as in `residual`.
+        opt: structural options.
+        eta_pp: the prescribed eta''.
+
+    Returns:
+        q'' (8,).
+    """
 
     def r(qdd):
         return residual(qdd, eta_pp, q, qd, eta_p, nd, forces, opt)
@@ -213,7 +231,16 @@ _KV_XI, _KV_W = 0.5 * (_GL_X + 1.0), 0.5 * _GL_W  # Gauss-Legendre on [0, 1]
 
 
 def strain_field(q, xi):
-    """Axial strain eps(xi) = C1 + 3 C2 xi^2 + (U_xi^2 + W_xi^2)/2 along the tether."""
+    """Axial strain eps(xi) = C1 + 3 C2 xi^2 + (U_xi^2 + W_xi^2)/2 along the tether.
+
+    Args:
+        q: the coordinates (8,).
+        xi: the position along the tether, 0 at the shuttle, 1 at the subsatellite
+            (scalar or array).
+
+    Returns:
+        eps at `xi` [-], the shape of `xi`.
+    """
     a1, a2, b1, b2, c1, c2 = q[A1], q[A2], q[B1], q[B2], q[C1], q[C2]
     s2 = math.sqrt(2.0) * math.pi
     c_1, c_2 = jnp.cos(math.pi * xi), jnp.cos(2.0 * math.pi * xi)
@@ -227,7 +254,16 @@ def strain_forces(q, eps_like, nd: NDGroups):
 
     With eps_like = eps it is the elastic force (the W2 / omega_c^2 terms of A3-A8);
     with eps_like = eps_dot it is the Kelvin-Voigt damping force (times tau).
-    Row scalings: A3-A6 Omega^2, A7 omega_c^2, A8 = (C1-row - C2-row) / nu."""
+
+    Args:
+        q: the coordinates (8,).
+        eps_like: a strain-like field at the Gauss-Legendre nodes in xi.
+        nd: nondimensional groups.
+
+    Returns:
+        (8,) forces in the row scalings A3-A6 Omega^2, A7 omega_c^2, A8 = (C1-row -
+        C2-row) / nu; rows A1, A2 are zero.
+    """
     dq = jax.jacfwd(strain_field)(q, _KV_XI)  # (n_xi, 8)
     g = jnp.asarray(_KV_W * eps_like) @ dq  # int eps_like d eps/dq_j dxi
     W2, wc2 = nd.Omega2, nd.omega_c2
@@ -247,13 +283,24 @@ def strain_forces(q, eps_like, nd: NDGroups):
 
 
 def kelvin_voigt_forces(q, qd, nd: NDGroups, tau_theta):
-    """Kelvin-Voigt generalized forces (8,), on the right-hand side like P and S.
+    """Kelvin-Voigt generalized forces, on the right-hand side like P and S.
 
     The dissipation function R = (tau / 2) EA L int eps_dot^2 dxi gives
     Q_j = -tau EA L int eps_dot d eps/dq_j dxi: the strain rate enters the longitudinal
-    and (through the transverse strain) the transverse equations.  tau_theta =
-    tau thetadot converts d/dt to d/dtheta; 24-point Gauss-Legendre in xi is exact
-    for these trigonometric polynomials to rounding."""
+    and (through the transverse strain) the transverse equations.  24-point
+    Gauss-Legendre in xi is exact for these trigonometric polynomials to rounding.
+
+    Args:
+        q: the coordinates (8,).
+        qd: q' (8,).
+        nd: nondimensional groups.
+        tau_theta: tau thetadot [rad], the retardation time in true anomaly (it
+            converts d/dt to d/dtheta).
+
+    Returns:
+        The damping term of the generalized forces (8,), in the rows' scalings of
+        `strain_forces` (times tau_theta); the caller subtracts it from P + S.
+    """
     eps_dot = jax.jvp(lambda x: strain_field(x, _KV_XI), (q,), (qd,))[1]
     return tau_theta * strain_forces(q, eps_dot, nd)
 
@@ -262,6 +309,12 @@ def end_strains(q):
     """Strain at the shuttle (xi = 0) and subsatellite (xi = 1) ends (notes sec. 9 #23).
 
     eps(xi) = C1 + 3 C2 xi^2 + (U_xi^2 + W_xi^2)/2, with U = sum A_i sqrt2 sin(i pi xi).
+
+    Args:
+        q: the coordinates (8,).
+
+    Returns:
+        (eps0, eps1): the strains at the shuttle and subsatellite ends [-].
     """
     a1, a2, b1, b2, c1, c2 = q[A1], q[A2], q[B1], q[B2], q[C1], q[C2]
     eps0 = c1 + _PI2 * ((a1 + 2.0 * a2) ** 2 + (b1 + 2.0 * b2) ** 2)

@@ -16,12 +16,22 @@ from ._system import System, acceleration_residual, apply_limit, context, kelvin
 
 
 def vector_field_and_thrusts(theta, y, sys: System, implicit: bool = True):
-    """(dy/dtheta, T [N]) of the full model: the vector field and the applied thrusts.
+    """The vector field of the full model and the applied thrusts.
 
-    implicit: differentiate the acceleration solve by the implicit function theorem
-    (`_linalg.implicit_solution`; the default, and what `vector_field` does) or, with
-    False, through the forward-mode assembly of the mass matrix and the elimination
-    (same numbers; kept as the reference for the tests and the gradient benchmark)."""
+    Args:
+        theta: true anomaly [rad].
+        y: the state (N_STATE,).
+        sys: the `System`.
+        implicit: differentiate the acceleration solve by the implicit function theorem
+            (`_linalg.implicit_solution`; the default, and what `vector_field` does) or,
+            with False, through the forward-mode assembly of the mass matrix and the
+            elimination (same numbers; kept as the reference for the tests and the
+            gradient benchmark).
+
+    Returns:
+        (dy/dtheta, T): the vector field (N_STATE,) and the thrusts after saturation
+        (3,) [N].
+    """
     p, opt = sys.params, sys.options
     q, qd, eta = unpack(y)
     ctx = context(sys, theta, q, qd, eta)
@@ -50,7 +60,16 @@ def _solve_qdd(args):
 
 
 class FullModel(AbstractLongitudinalModel):
-    """C1, C2 integrated (the paper's model; the default)."""
+    """C1, C2 integrated (the paper's model; the default).
+
+    The methods are those of `AbstractLongitudinalModel`.
+
+    Attributes:
+        name: "full".
+        resolves_fast_mode: True (the monitors sample inside each step).
+        two_phase: False.
+        event_root_tol: (rtol, atol) [rad] of the event root find.
+    """
 
     name: ClassVar[str] = "full"
     resolves_fast_mode: ClassVar[bool] = True

@@ -14,15 +14,29 @@ def solve_unrolled(M, b):
 
     No pivoting: the mass matrix of A1-A8 is dominated by its diagonal (unit or
     1 + nu/3 entries; off-diagonal couplings are O(k) and O(k nu)), except the
-    C1/C2 block, whose 2x2 determinant is -8/105 - 4 nu/525, bounded away from 0.  Unrolled
-    code is about twice as fast as `jnp.linalg.solve` under `vmap` for n = 8.
+    C1/C2 block, whose 2x2 determinant is -8/105 - 4 nu/525, bounded away from 0.  The
+    unrolled code was chosen over `jnp.linalg.solve` under `vmap` for n = 8 as the faster
+    (no benchmark in the repository records the comparison).
+
+    Args:
+        M: the (n, n) matrix.
+        b: the (n,) right-hand side.
+
+    Returns:
+        x, shape (n,).
     """
     return lu_solve_unrolled(lu_unrolled(M), b)
 
 
 def lu_unrolled(M):
-    """Doolittle LU factors of a small dense M (no pivoting; see `solve_unrolled`), as
-    nested lists of scalars: (L multipliers, U rows)."""
+    """Doolittle LU factors of a small dense M (no pivoting; see `solve_unrolled`).
+
+    Args:
+        M: the (n, n) matrix.
+
+    Returns:
+        (L multipliers, U rows), nested lists of scalars.
+    """
     n = M.shape[0]
     A = [[M[i, j] for j in range(n)] for i in range(n)]
     Lf = [[None] * n for _ in range(n)]
@@ -37,7 +51,15 @@ def lu_unrolled(M):
 
 
 def lu_solve_unrolled(factors, b):
-    """Solve with the factors of `lu_unrolled` (forward then back substitution)."""
+    """Solve with the factors of `lu_unrolled` (forward then back substitution).
+
+    Args:
+        factors: (L multipliers, U rows) from `lu_unrolled`.
+        b: the (n,) right-hand side.
+
+    Returns:
+        x, shape (n,).
+    """
     Lf, U = factors
     n = b.shape[0]
     x = [b[i] for i in range(n)]
@@ -54,7 +76,16 @@ def lu_solve_unrolled(factors, b):
 
 
 def mass_and_bias(affine_residual, n: int = 8, dtype=jnp.float64):
-    """(M, r0) of an affine map r(x) = M x + r0, by one forward-mode pass."""
+    """The matrix and offset of an affine map, by one forward-mode pass.
+
+    Args:
+        affine_residual: x -> r(x) = M x + r0, x of shape (n,).
+        n: the number of unknowns.
+        dtype: the dtype of x.
+
+    Returns:
+        (M, r0): the (n, n) Jacobian and r(0).
+    """
     zeros = jnp.zeros((n,), dtype=dtype)
 
     def f(x):
@@ -88,8 +119,18 @@ ARROW_COLORS = ((0,), (1,), (2, 4, 6), (3, 5, 7))
 
 
 def mass_and_bias_arrow(affine_residual, dtype=jnp.float64):
-    """(M, r0) of the affine residual of A1-A8, r(x) = M x + r0, with M of the arrow
-    structure (`ARROW_ROWS`), by 4 forward-mode tangents (`ARROW_COLORS`) instead of 8."""
+    """The mass matrix and bias of the affine residual of A1-A8, r(x) = M x + r0.
+
+    M has the arrow structure (`ARROW_ROWS`), so 4 forward-mode tangents (`ARROW_COLORS`)
+    assemble it instead of 8.
+
+    Args:
+        affine_residual: x -> r(x), x the 8 accelerations.
+        dtype: the dtype of x.
+
+    Returns:
+        (M, r0): the (8, 8) mass matrix (zero outside `ARROW_ROWS`) and r(0).
+    """
     n = 8
     seeds = jnp.zeros((len(ARROW_COLORS), n), dtype)
     for k, cols in enumerate(ARROW_COLORS):
@@ -106,10 +147,20 @@ def mass_and_bias_arrow(affine_residual, dtype=jnp.float64):
 
 
 def solve_arrow(M, b):
-    """Solve M x = b for the arrow-structured mass matrix of A1-A8 (`ARROW_ROWS`): the
-    transverse and longitudinal blocks are eliminated into a 2x2 system for the rigid
-    accelerations (Schur complement), then back-substituted: ~80 flops instead of the
-    ~400 of the dense elimination, the same numbers to rounding."""
+    """Solve M x = b for the arrow-structured mass matrix of A1-A8 (`ARROW_ROWS`).
+
+    The transverse and longitudinal blocks are eliminated into a 2x2 system for the rigid
+    accelerations (Schur complement), then back-substituted: fewer flops than the dense
+    elimination (docs/model.md, "Nondimensionalization"; XLA's count per member:
+    benchmarks/profile_step.py, stage `accel_solve`), the same numbers to rounding.
+
+    Args:
+        M: the (8, 8) mass matrix; entries outside `ARROW_ROWS` are not read.
+        b: the (8,) right-hand side.
+
+    Returns:
+        x, shape (8,).
+    """
     m = [[M[i, j] for j in range(8)] for i in range(8)]
     # longitudinal 2x2 block (rows/cols 6, 7), inverted explicitly (det bounded away from 0)
     det_c = m[6][6] * m[7][7] - m[6][7] * m[7][6]
@@ -143,10 +194,20 @@ def solve_arrow(M, b):
 
 
 def solve_affine_arrow(affine_residual, dtype=jnp.float64):
-    """(x, M): the root of the affine residual of A1-A8, r(x) = M x + r0 = 0, with M
-    assembled by `mass_and_bias_arrow` and solved by `solve_arrow`.  The barrier keeps
-    XLA from fusing the assembly into every operation of the solve (each would recompute
-    the residual's terms: 1.2-1.7x slower, benchmarks/profile_step.py)."""
+    """The root of the affine residual of A1-A8, r(x) = M x + r0 = 0.
+
+    M is assembled by `mass_and_bias_arrow` and solved by `solve_arrow`.  An optimization
+    barrier keeps XLA from fusing the assembly into every operation of the solve (each
+    would recompute the residual's terms, which is slower; the solve's cost is measured
+    by benchmarks/profile_step.py, stage `accel_solve`).
+
+    Args:
+        affine_residual: x -> r(x), x the 8 accelerations.
+        dtype: the dtype of x.
+
+    Returns:
+        (x, M): the accelerations and the mass matrix.
+    """
     M, r0 = mass_and_bias_arrow(affine_residual, dtype=dtype)
     M, r0 = jax.lax.optimization_barrier((M, r0))
     return solve_arrow(M, -r0), M
@@ -154,17 +215,25 @@ def solve_affine_arrow(affine_residual, dtype=jnp.float64):
 
 @eqx.filter_custom_jvp
 def implicit_solution(fns, args):
-    """z = solve(args)[0], the root of residual(z, args) = 0 (n = 8 unknowns), with its
-    derivative by the implicit function theorem: dz = -(dr/dz)^-1 (dr/dargs) dargs.
+    """The root z of residual(z, args) = 0, differentiated by the implicit function theorem.
 
-    fns = (solve, residual[, linear_solve]), module-level functions: solve(args) -> (z, J)
-    with J the Jacobian dr/dz at z (or None: then it is formed by forward mode at z), and
-    linear_solve(J, v) the solve with J (default: the dense `solve_unrolled`).  One JVP of
-    the residual at the solution and one solve with J, instead of differentiating
-    through the forward-mode assembly and the elimination: about 10x cheaper to
-    backpropagate, much smaller to compile, and exact for an affine residual (the
-    acceleration solve of A1-A8).  The rule is linear in the tangents, so JAX
-    transposes it for reverse mode (one VJP of r and one solve with J^T)."""
+    dz = -(dr/dz)^-1 (dr/dargs) dargs: one JVP of the residual at the solution and one
+    solve with J, instead of differentiating through the forward-mode assembly and the
+    elimination: cheaper to backpropagate (measured in docs/tuning.md, "Gradients"),
+    much smaller to compile, and exact for an affine residual (the acceleration solve of
+    A1-A8).  The rule is linear in the tangents, so JAX transposes it for reverse mode
+    (one VJP of r and one solve with J^T).
+
+    Args:
+        fns: (solve, residual[, linear_solve]), module-level functions: solve(args) ->
+            (z, J) with J the Jacobian dr/dz at z (or None: then it is formed by forward
+            mode at z), residual(z, args), and linear_solve(J, v) the solve with J
+            (default: the dense `solve_unrolled`).
+        args: the pytree the solution depends on.
+
+    Returns:
+        z = solve(args)[0] (n = 8 unknowns).
+    """
     return fns[0](args)[0]
 
 
