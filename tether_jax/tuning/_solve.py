@@ -58,34 +58,57 @@ _MIN_RATE = 1e-6  # |eta'| guard [1/rad]: a schedule that stalls would divide by
 class GradConfig(eqx.Module):
     """Integrator and adjoint of the differentiable solve.
 
-    solver: a diffrax solver or a name of `solve.GRAD_SOLVERS` (diffrax's own steps; a
-        looped solver of `SOLVERS` is replaced by the diffrax solver of its tableau:
-        `solve.as_solver(..., differentiable=True)` says why).
-    adjoint:
-        "checkpoint"  diffrax.RecursiveCheckpointAdjoint(checkpoints): backpropagation
-                      through the solver with online binomial checkpointing.  Exact
-                      gradient of the discrete solution; memory O(checkpoints),
-                      recomputation grows as the number of steps outgrows the
-                      checkpoints (None: diffrax's default ~sqrt(2 max_steps)).
-        "direct"      diffrax.DirectAdjoint: backpropagation that stores every step of a
-                      bounded loop (memory O(max_steps); also forward-differentiable).
-        "backsolve"   diffrax.BacksolveAdjoint: continuous adjoint ODE solved backwards;
-                      memory O(1) in the number of steps, gradient accurate only to the
-                      tolerance; incompatible with events (slack_event must be False).
-        "forward"     diffrax.ForwardMode + jax.jacfwd: one tangent per tuned parameter;
-                      memory O(1) in the steps, cost grows with the number of parameters.
-    clip_sharpness, gate_width: the smooth saturation (`ThrustLimit(sharpness)`, default
-        20) and the smooth switch-on at L_on [m] (`Control(gate_width)`, default None)
-        used while differentiating; None keeps the scenario's own (the paper's hard clip
-        and step).  The switch-on needs a width only when L_on itself is tuned (directly
-        or through schedule.L1): the gains do not move the time at which L crosses L_on,
-        and a smoothed switch-on excites the tether less than the paper's hard one (a
-        gain set tuned with a 100 m ramp went slack in held-out runs with the step).
-    implicit_solve: differentiate the acceleration solve of A1-A8 by the implicit
-        function theorem (`model.vector_field_and_thrusts(..., implicit=True)`, what
-        `vector_field` does; full model only) instead of through the forward-mode
-        assembly of the mass matrix and the elimination: same numbers, a VJP ~10x
-        cheaper.  The quasi-static model always uses the implicit derivative.
+    Attributes:
+        solver: a diffrax solver or a name of `solve.GRAD_SOLVERS` (default
+            `diffrax.Dopri8()`: diffrax's own steps; a looped solver of `SOLVERS` is
+            replaced by the diffrax solver of its tableau:
+            `solve.as_solver(..., differentiable=True)` says why).
+        rtol: the PID step-size controller's relative tolerance (> 0), over every state,
+            the integrands included.
+        atol: its absolute tolerance (> 0).
+        max_steps: the step budget (static, >= 1).
+        adjoint: one of `ADJOINTS` (static):
+
+            "checkpoint"  diffrax.RecursiveCheckpointAdjoint(checkpoints):
+                          backpropagation through the solver with online binomial
+                          checkpointing.  Exact gradient of the discrete solution;
+                          memory O(checkpoints), recomputation grows as the number of
+                          steps outgrows the checkpoints.
+            "direct"      diffrax.DirectAdjoint: backpropagation that stores every step
+                          of a bounded loop (memory O(max_steps); also
+                          forward-differentiable).
+            "backsolve"   diffrax.BacksolveAdjoint: continuous adjoint ODE solved
+                          backwards; memory O(1) in the number of steps, gradient
+                          accurate only to the tolerance; incompatible with events
+                          (slack_event must be False).
+            "forward"     diffrax.ForwardMode + jax.jacfwd: one tangent per tuned
+                          parameter; memory O(1) in the steps, cost grows with the
+                          number of parameters.
+        checkpoints: the checkpoints of "checkpoint" (static, None or >= 1; None:
+            diffrax's default ~sqrt(2 max_steps)).
+        slack_event: stop at the slack event (`slack_event`) (static); False: slack is
+            penalized, not stopped.
+        clip_sharpness: the smooth saturation used while differentiating
+            (`ThrustLimit(sharpness)`, static, None or > 0); None keeps the scenario's own
+            (the paper's hard clip).
+        gate_width: the smooth switch-on at L_on [m] used while differentiating
+            (`Control(gate_width)`, static, None or > 0); None keeps the scenario's own
+            (the paper's step).  The switch-on needs a width only when L_on itself is
+            tuned (directly or through schedule.L1): the gains do not move the time at
+            which L crosses L_on, and a smoothed switch-on excites the tether less than
+            the paper's hard one (a gain set tuned with a 100 m ramp went slack in
+            held-out runs with the step).
+        implicit_solve: differentiate the acceleration solve of A1-A8 by the implicit
+            function theorem (`model.vector_field_and_thrusts(..., implicit=True)`, what
+            `vector_field` does; full model only) instead of through the forward-mode
+            assembly of the mass matrix and the elimination: same numbers, a cheaper VJP
+            (measured in docs/tuning.md, "Gradients").  The quasi-static model always
+            uses the implicit derivative.
+
+    Raises:
+        ValueError: at construction, an unknown solver name, a concrete rtol or atol
+            <= 0, max_steps < 1, an unknown adjoint, "backsolve" with slack_event,
+            checkpoints < 1, or clip_sharpness or gate_width <= 0.
     """
 
     solver: Any = eqx.field(
@@ -132,6 +155,12 @@ class GradConfig(eqx.Module):
             )
 
     def diffrax_adjoint(self):
+        """The diffrax adjoint of `adjoint`.
+
+        Returns:
+            A `diffrax.AbstractAdjoint` ("backsolve": with a PID controller of rtol and
+            atol for the backward solve).
+        """
         if self.adjoint == "checkpoint":
             return diffrax.RecursiveCheckpointAdjoint(checkpoints=self.checkpoints)
         if self.adjoint == "direct":
@@ -145,7 +174,16 @@ class GradConfig(eqx.Module):
 def smooth_scenario(
     scenario: Scenario, clip_sharpness: float | None, gate_width: float | None
 ) -> Scenario:
-    """The scenario with a smooth saturation and L_on switch (None: keep its own)."""
+    """The scenario with a smooth saturation and L_on switch.
+
+    Args:
+        scenario: the scenario.
+        clip_sharpness: the `ThrustLimit` sharpness (None: keep its own limit).
+        gate_width: the `Control` gate width at L_on [m] (None: keep its own).
+
+    Returns:
+        The scenario with its control replaced.
+    """
     ctl = scenario.control
     limit = ctl.limit if clip_sharpness is None else ThrustLimit(sharpness=clip_sharpness)
     width = ctl.gate_width if gate_width is None else gate_width
@@ -192,9 +230,15 @@ def _field(s, Y, args):
 
 
 def slack_event(options) -> diffrax.Event:
-    """The slack event of the differentiable solve (its state: `THETA` appended), with the
-    event-time tolerance of the scenario's longitudinal model (`root_tol_for`), as in
-    `simulate`."""
+    """The slack event of the differentiable solve (its state: `THETA` appended).
+
+    Args:
+        options: the scenario's `ModelOptions`; the event-time tolerance is its
+            longitudinal model's (`root_tol_for`), as in `simulate`.
+
+    Returns:
+        The `diffrax.Event`.
+    """
 
     def slack(t, y, args, **kw):
         return slack_measure(args[0], y[THETA], y[:N_STATE])
@@ -207,11 +251,20 @@ def solve_case(
 ) -> dict:
     """One differentiable retrieval.  Pure and jit/vmap/grad-safe.
 
-    Returns a dict of scalars (SI): impulse_{alpha,gamma,c}_Ns (smooth), impulse_Ns (sum),
-    tension_integral_rad (int (e^{z0} + e^{z1}) dtheta), s_end, s_final (ln(L_i/L) reached
-    and targeted), theta_end [rad], time_s, final_q, final_qd (8,) (the physical
-    coordinates), slack (bool: the slack event fired), ok (the solve succeeded),
-    num_steps."""
+    Args:
+        params: the physical parameters.
+        scenario: the scenario (smoothed by `smooth_scenario` with the config's
+            clip_sharpness and gate_width).
+        objective: the `Objective` (the impulse smoothing and the tension scales).
+        config: the `GradConfig`.
+
+    Returns:
+        A dict of scalars (SI): impulse_{alpha,gamma,c}_Ns (smooth), impulse_Ns (sum),
+        tension_integral_rad (int (e^{z0} + e^{z1}) dtheta), s_end, s_final (ln(L_i/L)
+        reached and targeted), theta_end [rad], time_s, final_q, final_qd (8,) (the
+        physical coordinates), slack (bool: the slack event fired), ok (the solve
+        succeeded and the state is finite), num_steps.
+    """
     scenario = smooth_scenario(scenario, config.clip_sharpness, config.gate_width)
     sys = System(params, scenario.control, scenario.schedule, scenario.options)
     y0 = initial_state(scenario.q0, scenario.qd0)
@@ -261,7 +314,18 @@ def solve_case(
 
 
 def case_loss(params: Params, scenario: Scenario, objective: Objective, config: GradConfig):
-    """(J, (terms, metrics)) of one retrieval."""
+    """The loss of one retrieval.
+
+    Args:
+        params: the physical parameters.
+        scenario: the scenario.
+        objective: the `Objective`.
+        config: the `GradConfig`.
+
+    Returns:
+        (J, (terms, metrics)): the total loss, the weighted terms (`loss_terms`) and the
+        dict of `solve_case`.
+    """
     m = solve_case(params, scenario, objective, config)
     terms = loss_terms(m, objective)
     return terms["total"], (terms, m)
