@@ -13,8 +13,12 @@ from ._args import CLIError, Parser
 
 
 def build_parser() -> Parser:
-    """The parser of every verb (`simulate`, `modes`, `reproduce`, `sweep`, `report`,
-    `tune`, `tune-report`)."""
+    """The parser of every verb.
+
+    Returns:
+        The `Parser` with the subcommands `simulate`, `modes`, `reproduce`, `sweep`,
+        `report`, `tune` and `tune-report`, each with its handler as `func`.
+    """
     p = Parser(prog="tether-jax", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True, parser_class=Parser)
     _simulate.add_commands(sub)
@@ -24,6 +28,16 @@ def build_parser() -> Parser:
 
 
 def main(argv=None) -> int:
+    """Run the `tether-jax` command.
+
+    Args:
+        argv: the arguments (None: `sys.argv[1:]`); `--json` turns the progress off.
+
+    Returns:
+        The exit code: the verb's (0, or 1 for a chunk failed on a Dask cluster), 2 for
+        bad input (a `CLIError` or a `ValueError` of the Python API, printed as one line
+        on stderr), 130 after Ctrl-C.
+    """
     try:
         args = build_parser().parse_args(argv)
         if getattr(args, "json", False):

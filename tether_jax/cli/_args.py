@@ -14,6 +14,17 @@ class CLIError(Exception):
 
 
 def finite_float(text: str) -> float:
+    """The argparse type of a finite number.
+
+    Args:
+        text: the argument.
+
+    Returns:
+        Its value.
+
+    Raises:
+        argparse.ArgumentTypeError: not a number, or not finite.
+    """
     try:
         v = float(text)
     except ValueError:
@@ -24,6 +35,17 @@ def finite_float(text: str) -> float:
 
 
 def positive_float(text: str) -> float:
+    """The argparse type of a finite number > 0.
+
+    Args:
+        text: the argument.
+
+    Returns:
+        Its value.
+
+    Raises:
+        argparse.ArgumentTypeError: not a finite number, or <= 0.
+    """
     v = finite_float(text)
     if v <= 0:
         raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
@@ -31,6 +53,17 @@ def positive_float(text: str) -> float:
 
 
 def positive_int(text: str) -> int:
+    """The argparse type of an integer > 0.
+
+    Args:
+        text: the argument.
+
+    Returns:
+        Its value.
+
+    Raises:
+        argparse.ArgumentTypeError: not an integer, or <= 0.
+    """
     try:
         v = int(text)
     except ValueError:
@@ -41,11 +74,33 @@ def positive_int(text: str) -> int:
 
 
 class Parser(argparse.ArgumentParser):
+    """An `argparse.ArgumentParser` whose errors are `CLIError`s (one line, exit code 2,
+    no usage dump)."""
+
     def error(self, message):  # one line, exit 2, no usage dump
+        """Raise the parse error as a `CLIError`.
+
+        Args:
+            message: argparse's message.
+
+        Raises:
+            CLIError: always.
+        """
         raise CLIError(message)
 
 
 def nonneg_int(text: str) -> int:
+    """The argparse type of an integer >= 0.
+
+    Args:
+        text: the argument.
+
+    Returns:
+        Its value.
+
+    Raises:
+        argparse.ArgumentTypeError: not an integer, or < 0.
+    """
     try:
         v = int(text)
     except ValueError:
@@ -56,26 +111,50 @@ def nonneg_int(text: str) -> int:
 
 
 def optional_positive(text: str) -> float | None:
+    """The argparse type of a finite number > 0, or "none".
+
+    Args:
+        text: the argument.
+
+    Returns:
+        None for "none" (any case), else its value.
+
+    Raises:
+        argparse.ArgumentTypeError: not "none" and not a finite number > 0.
+    """
     return None if text.lower() == "none" else positive_float(text)
 
 
 # the smallest share of a chunk worth a device of its own: even 8 rows per device beat
-# one device of 16 (Fig. 4, chunk 16: 199 s against 298 s for 512 samples on 2 cores,
-# docs/performance.md); below 4 the per-operation overhead dominates
+# one device of 16 (Fig. 4, chunk 16: measured in docs/sweeps.md, "Execution", with
+# benchmarks/sweep_devices.py); below 4 the per-operation overhead dominates
 MIN_ROWS_PER_DEVICE = 4
 
 
 def usable_cpus() -> int:
-    """The cores this process may run on (its affinity mask, not the machine's count)."""
+    """The cores this process may run on.
+
+    Returns:
+        The size of its affinity mask (not the machine's count; `os.cpu_count()` where
+        there is no affinity mask), at least 1.
+    """
     if hasattr(os, "sched_getaffinity"):
         return max(len(os.sched_getaffinity(0)), 1)
     return os.cpu_count() or 1
 
 
 def default_cpu_devices(chunk: int | None) -> int | None:
-    """The CPU device count when `--cpu-devices` is not given: one per usable core, at most
-    one per `MIN_ROWS_PER_DEVICE` rows of the chunk; None (leave JAX's choice) when
-    XLA_FLAGS already sets a count or JAX runs on an accelerator."""
+    """The CPU device count when `--cpu-devices` is not given.
+
+    Args:
+        chunk: the chunk size (None: no limit from the chunk).
+
+    Returns:
+        One per usable core (`usable_cpus`), at most one per `MIN_ROWS_PER_DEVICE` rows of
+        the chunk (at least 1); None (leave JAX's choice) when XLA_FLAGS already sets a
+        count or JAX_PLATFORMS names another platform than cpu first (an accelerator
+        found without JAX_PLATFORMS is not detected here).
+    """
     if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
         return None
     if os.environ.get("JAX_PLATFORMS", "cpu").split(",")[0] not in ("", "cpu"):
@@ -87,8 +166,16 @@ def default_cpu_devices(chunk: int | None) -> int | None:
 
 
 def set_cpu_devices(n, *, default: bool = False):
-    """Split the CPU into `n` JAX devices (None: leave it); `ValueError` once JAX started,
-    unless `default` (the machine-chosen count is then silently left as JAX has it)."""
+    """Split the CPU into `n` JAX devices.
+
+    Args:
+        n: the device count (None: leave it).
+        default: `n` is the machine-chosen default (`default_cpu_devices`): once JAX has
+            started, the count is then silently left as JAX has it.
+
+    Raises:
+        ValueError: JAX has already started and `default` is False.
+    """
     if n is None:
         return
     if default and jax.config.jax_num_cpu_devices == n:

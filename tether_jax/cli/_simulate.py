@@ -13,7 +13,15 @@ LONGITUDINAL = ("full", "quasi_static")
 
 
 def solver_config(args) -> SolverConfig:
-    """The `SolverConfig` of the solver options (`--solver`, `--rtol`, ...)."""
+    """The `SolverConfig` of the solver options.
+
+    Args:
+        args: the parsed arguments (`--solver`, `--rtol`, `--atol`, `--max-steps`, and
+            the progress flag); options not given keep `SolverConfig`'s defaults.
+
+    Returns:
+        The `SolverConfig`.
+    """
     kw = dict(solver=args.solver, progress=args.progress)
     for name in ("rtol", "atol", "max_steps"):
         v = getattr(args, name)
@@ -23,6 +31,17 @@ def solver_config(args) -> SolverConfig:
 
 
 def cmd_simulate(args) -> int:
+    """`tether-jax simulate`: run one preset (`run_preset`) and print its summary.
+
+    Args:
+        args: the parsed arguments.
+
+    Returns:
+        0.
+
+    Raises:
+        CLIError: an unknown scenario.
+    """
     if args.scenario not in SCENARIOS:
         raise CLIError(
             f"unknown scenario {args.scenario!r}; known scenarios: {', '.join(sorted(SCENARIOS))}"
@@ -44,6 +63,17 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_modes(args) -> int:
+    """`tether-jax modes`: the natural frequencies and equilibrium tensions at one length.
+
+    Args:
+        args: the parsed arguments (`--length` [m], `--json`).
+
+    Returns:
+        0.
+
+    Raises:
+        CLIError: the length is outside (0, L_initial].
+    """
     p = paper_params()
     if not (0 < args.length <= p.L_initial):
         raise CLIError(f"--length must lie in (0, {p.L_initial:g}] m, got {args.length:g}")
@@ -72,6 +102,14 @@ def cmd_modes(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
+    """`tether-jax reproduce`: run every paper scenario and write the report (`reproduce`).
+
+    Args:
+        args: the parsed arguments.
+
+    Returns:
+        0.
+    """
     reproduce(
         solver_config(args),
         out=args.out,
@@ -83,7 +121,11 @@ def cmd_reproduce(args) -> int:
 
 
 def add_commands(sub) -> None:
-    """Register `simulate`, `modes` and `reproduce` on an argparse subparsers object."""
+    """Register `simulate`, `modes` and `reproduce`.
+
+    Args:
+        sub: the `add_subparsers()` object of the main parser.
+    """
 
     def solver_opts(sp):
         sp.add_argument("--solver", choices=tuple(SOLVERS), default="dopri8")

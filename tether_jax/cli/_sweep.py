@@ -20,7 +20,14 @@ from ._args import default_cpu_devices, positive_int, set_cpu_devices
 
 
 def default_out(spec_path) -> Path:
-    """out/sweeps/<spec file name without .toml>."""
+    """The default results store of a spec.
+
+    Args:
+        spec_path: the spec file.
+
+    Returns:
+        out/sweeps/<spec file name without its suffix>.
+    """
     return Path("out") / "sweeps" / Path(spec_path).stem
 
 
@@ -49,6 +56,19 @@ def _run(spec, out, args):
 
 
 def cmd_sweep(args) -> int:
+    """`tether-jax sweep`: run or resume a sweep (in process, or on Dask with --cluster).
+
+    Args:
+        args: the parsed arguments.
+
+    Returns:
+        0, or 1 when a chunk failed on the cluster (printed as one line).
+
+    Raises:
+        ValueError: --cpu-devices with --cluster, or the errors of `run_sweep` and
+            `run_sweep_cluster` (spec, store, memory, cluster: all `ValueError`s).
+        KeyboardInterrupt: after Ctrl-C (committed chunks are kept; one line on stderr).
+    """
     if args.cluster is not None and args.cpu_devices is not None:
         raise ValueError(
             "--cpu-devices applies to the embedded run; with --cluster each "
@@ -110,6 +130,18 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_report(args) -> int:
+    """`tether-jax report`: write a sweep's report (`write_report_and_statistics`).
+
+    Args:
+        args: the parsed arguments.
+
+    Returns:
+        0.
+
+    Raises:
+        ReportError: a bad --x, --y or --color, or a report folder that cannot be written.
+        StoreError: a damaged or unreadable store.
+    """
     path, stats = sweep_report.write_report_and_statistics(
         args.results, args.out, x=args.x, y=args.y, color=args.color, worst=args.worst
     )
@@ -141,7 +173,11 @@ def cmd_report(args) -> int:
 
 
 def add_commands(subparsers) -> None:
-    """Register `sweep` and `report` on an argparse subparsers object."""
+    """Register `sweep` and `report`.
+
+    Args:
+        subparsers: the `add_subparsers()` object of the main parser.
+    """
     s = subparsers.add_parser("sweep", help="run or resume a Monte Carlo sweep (TOML spec)")
     s.add_argument("spec", help="sweep spec (TOML), e.g. examples/sweeps/fig4-dispersions.toml")
     s.add_argument(

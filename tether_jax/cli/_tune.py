@@ -37,7 +37,17 @@ def _f(v, fmt=".5g"):
 
 
 def objective_from(args) -> Objective:
-    """The `tuning.Objective` of the weight and floor options."""
+    """The `tuning.Objective` of the weight and floor options.
+
+    Args:
+        args: the parsed arguments (`--w-*` weights, `--tension-floor`).
+
+    Returns:
+        The `Objective`.
+
+    Raises:
+        ValueError: invalid weights or floor (`Objective`'s checks).
+    """
     w = LossWeights(
         impulse=args.w_impulse,
         tension=args.w_tension,
@@ -50,7 +60,19 @@ def objective_from(args) -> Objective:
 
 
 def grad_config_from(args) -> GradConfig:
-    """The `tuning.GradConfig` of the solver and smoothing options."""
+    """The `tuning.GradConfig` of the solver and smoothing options.
+
+    The slack event is on unless the adjoint is "backsolve".
+
+    Args:
+        args: the parsed arguments.
+
+    Returns:
+        The `GradConfig`.
+
+    Raises:
+        ValueError: invalid settings (`GradConfig`'s checks).
+    """
     return GradConfig(
         solver=args.solver,
         rtol=args.rtol,
@@ -78,6 +100,19 @@ def _devices(args) -> None:
 
 
 def cmd_tune(args) -> int:
+    """`tether-jax tune`: tune the gains of a spec, write tuned.json, print the result.
+
+    Args:
+        args: the parsed arguments.
+
+    Returns:
+        0.
+
+    Raises:
+        ValueError: bad input, before any compute (see the module docstring).
+        KeyboardInterrupt: after Ctrl-C (the checkpoint keeps the last finished
+            iteration; one line on stderr).
+    """
     _devices(args)
     spec = tuning.as_spec(args.spec)
     objective, config = objective_from(args), grad_config_from(args)
@@ -154,6 +189,17 @@ def cmd_tune(args) -> int:
 
 
 def cmd_tune_report(args) -> int:
+    """`tether-jax tune-report`: tune and evaluate each scenario, regenerate docs/tuning.md.
+
+    Args:
+        args: the parsed arguments.
+
+    Returns:
+        0.
+
+    Raises:
+        ValueError: an unknown scenario, or bad settings.
+    """
     _devices(args)
     for s in args.scenarios:
         if s not in SPECS:
@@ -192,7 +238,11 @@ def _scenario_spec(text: str) -> tuple[str, str]:
 
 
 def add_commands(subparsers) -> None:
-    """Register `tune` and `tune-report` on an argparse subparsers object."""
+    """Register `tune` and `tune-report`.
+
+    Args:
+        subparsers: the `add_subparsers()` object of the main parser.
+    """
 
     def common(p):
         p.add_argument(
