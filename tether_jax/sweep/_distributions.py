@@ -93,7 +93,14 @@ class Normal(_Dist):
         self._center(where, "mean", self.mean)
 
     def quantile(self, u):
-        """The inverse CDF: the draw x for u in (0, 1)."""
+        """The inverse CDF.
+
+        Args:
+            u: a probability in (0, 1).
+
+        Returns:
+            The draw x (before the mode).
+        """
         return self._center("", "mean", self.mean) + self.std * _std_normal_quantile(u)
 
 
@@ -130,7 +137,14 @@ class Uniform(_Dist):
             )
 
     def quantile(self, u):
-        """The inverse CDF: the draw x for u in (0, 1)."""
+        """The inverse CDF.
+
+        Args:
+            u: a probability in (0, 1).
+
+        Returns:
+            The draw x (before the mode).
+        """
         return self.low + (self.high - self.low) * u
 
 
@@ -169,7 +183,14 @@ class LogNormal(_Dist):
             raise SweepSpecError(f"{where}: median must be > 0, got {self.median!r}")
 
     def quantile(self, u):
-        """The inverse CDF: the draw x for u in (0, 1)."""
+        """The inverse CDF.
+
+        Args:
+            u: a probability in (0, 1).
+
+        Returns:
+            The draw x (before the mode).
+        """
         median = 1.0 if self.median is None else self.median
         return median * math.exp(self.sigma * _std_normal_quantile(u))
 
@@ -224,7 +245,14 @@ class TruncNormal(_Dist):
         return (self.low - m) / self.std, (self.high - m) / self.std
 
     def quantile(self, u):
-        """The inverse CDF: the draw x for u in (0, 1)."""
+        """The inverse CDF.
+
+        Args:
+            u: a probability in (0, 1).
+
+        Returns:
+            The draw x (before the mode).
+        """
         m = self._center("", "mean", self.mean)
         a, b = self._bounds()
         sign = 1.0

@@ -205,15 +205,26 @@ class LocalExecutor(AbstractExecutor):
     """
 
     def check(self, spec: SweepSpec) -> None:
+        """Set `rows` and `devices` (`devices_for`), check the memory, build the base inputs.
+
+        Args:
+            spec: the sweep.
+
+        Raises:
+            ChunkMemoryError: the chunk does not fit in memory (`check_chunk_memory`).
+        """
         devices, self.rows = devices_for(spec.chunk)
         self.devices = len(devices)
         check_chunk_memory(spec.chunk, spec.solver, rows=self.rows)
         self._base = base_inputs(spec)
 
     def describe(self) -> str:
+        """The device count ("<n> device(s)"), for the progress line."""
         return f"{self.devices} device(s)"
 
     def run(self, spec: SweepSpec, chunks, stop):
+        """Run the chunks in order (`run_chunk`), yielding each with its compute seconds;
+        after `stop.requested`, stop before the next chunk (see `AbstractExecutor.run`)."""
         for k, idx in enumerate(chunks):
             t0 = time.perf_counter()
             cols = run_chunk(spec, idx, chunk=self.rows, base=self._base)

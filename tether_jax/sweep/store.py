@@ -257,8 +257,8 @@ class SweepStore:
     """A sweep's results folder.
 
     Writers use `create_or_resume` (exclusive, validates and recovers); readers use `open`
-    and `read` (manifest-listed parts only).  A writer is a context manager that releases
-    its lock on exit (`close`).
+    and `read` (manifest-listed parts only).  A store is a context manager that releases a
+    writer's lock on exit (`close`).
 
     Attributes:
         path: the store's folder.
