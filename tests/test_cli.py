@@ -149,3 +149,28 @@ def test_sweep_uses_every_usable_core_by_default(monkeypatch):
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_PLATFORMS")}
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
     assert r.returncode == 0, r.stderr[-2000:]
+
+
+def test_sweep_command_splits_the_cpu_before_jax_starts(tmp_path):
+    """`tether-jax sweep SPEC` picks its devices before anything starts JAX (loading a
+    spec does): with the default flags the run has one device per usable core (at most
+    one per 4 samples of the spec's chunk), and `--cpu-devices 1` gives one."""
+    code = (
+        "import os, sys, jax\n"
+        "from tether_jax import sweep\n"
+        "from tether_jax.cli import build_parser\n"
+        "from tether_jax.cli._sweep import choose_devices, spec_chunk\n"
+        "args = build_parser().parse_args(['sweep', sys.argv[1], *sys.argv[2:]])\n"
+        "choose_devices(args)\n"
+        "spec = sweep.load_spec(args.spec)\n"
+        "assert spec_chunk(args.spec) == spec.chunk == 16\n"
+        "print(len(jax.devices()))\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_PLATFORMS")}
+    spec = "examples/sweeps/fig4-dispersions.toml"
+    for extra, expect in (([], min(len(os.sched_getaffinity(0)), 4)), (["--cpu-devices", "1"], 1)):
+        r = subprocess.run(
+            [sys.executable, "-c", code, spec, *extra], capture_output=True, text=True, env=env
+        )
+        assert r.returncode == 0, r.stderr[-2000:]
+        assert int(r.stdout.split()[-1]) == expect

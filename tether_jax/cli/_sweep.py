@@ -10,8 +10,10 @@ more than `sweep.INVALID_WARN_FRACTION` invalid rows) are one line each on stder
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
+import tomllib
 from pathlib import Path
 
 from .. import sweep
@@ -55,6 +57,44 @@ def _run(spec, out, args):
         return None
 
 
+def spec_chunk(path) -> int | None:
+    """The chunk a spec file asks for, read without JAX.
+
+    Args:
+        path: the spec's TOML file.
+
+    Returns:
+        Its `chunk` (the `SweepSpec` default when absent), or None when the file cannot
+        be read or the value is not a positive integer (`load_spec` then reports it).
+    """
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+    except (OSError, tomllib.TOMLDecodeError):
+        return None
+    default = next(f.default for f in dataclasses.fields(sweep.SweepSpec) if f.name == "chunk")
+    chunk = data.get("chunk", default)
+    return chunk if isinstance(chunk, int) and chunk > 0 else None
+
+
+def choose_devices(args) -> None:
+    """Split the CPU into JAX devices for `sweep`, before JAX starts: `--cpu-devices`, or
+    by default one per usable core, at most one per `MIN_ROWS_PER_DEVICE` samples of the
+    chunk (`--chunk`, else the spec's); nothing with `--cluster`.
+
+    Args:
+        args: the parsed arguments of `sweep`.
+
+    Raises:
+        ValueError: `--cpu-devices` after JAX started (not from the command line).
+    """
+    if args.cpu_devices is not None:
+        set_cpu_devices(args.cpu_devices)
+    elif args.cluster is None:  # every usable core by default (docs/sweeps.md)
+        chunk = args.chunk if args.chunk is not None else spec_chunk(args.spec)
+        set_cpu_devices(default_cpu_devices(chunk), default=True)
+
+
 def cmd_sweep(args) -> int:
     """`tether-jax sweep`: run or resume a sweep (in process, or on Dask with --cluster).
 
@@ -74,12 +114,8 @@ def cmd_sweep(args) -> int:
             "--cpu-devices applies to the embedded run; with --cluster each "
             "worker uses its own devices"
         )
+    choose_devices(args)  # before anything starts JAX (loading the spec does)
     spec = sweep.load_spec(args.spec)
-    if args.cpu_devices is not None:
-        set_cpu_devices(args.cpu_devices)
-    elif args.cluster is None:  # every usable core by default (docs/sweeps.md)
-        chunk = sweep.with_overrides(spec, samples=args.samples, chunk=args.chunk).chunk
-        set_cpu_devices(default_cpu_devices(chunk), default=True)
     out = Path(args.out) if args.out else default_out(args.spec)
     try:
         run = _run(spec, out, args)
