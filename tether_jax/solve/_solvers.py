@@ -69,8 +69,7 @@ class _LoopedRK:
     def init(self, terms, t0, t1, y0, args):
         if not (self.tableau.fsal and self.tableau.ssal):
             raise ValueError(f"{type(self).__name__}: the looped step needs an FSAL tableau")
-        # as diffrax: f(t0, y0) is evaluated by the first step, not here (the adjoints
-        # differentiate the loop's carry, not an initial solver state computed outside it)
+        # as diffrax's own step: f(t0, y0) is evaluated by the first step, not here
         return jnp.asarray(True), jnp.zeros_like(y0)
 
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
