@@ -218,6 +218,24 @@ def test_progress_percent_is_the_share_of_ln_length():
     assert bar.percent(float("nan")) == 0.0
 
 
+def test_progress_off_a_terminal_is_one_line_per_mark_crossed():
+    """Off a terminal the progress is a few plain lines: one for the highest of the 25/50/
+    75 % marks a segment crossed (a long segment may cross two: one line, not two), and
+    the outcome."""
+    import io
+
+    from tether_jax.progress import RetrievalProgress
+
+    out = io.StringIO()
+    bar = RetrievalProgress("fig4", 100e3, 250.0, stream=out, tty=False)
+    bar.update(np.sqrt(100e3 * 250.0) * 0.9, 100.0, 4096)  # 50-something %: 25 and 50
+    bar.update(300.0, 200.0, 8192)  # 97 %: 75
+    bar.close("reached_final_length")
+    lines = out.getvalue().splitlines()
+    assert [ln.split(" (")[0] for ln in lines[:2]] == ["fig4: 50 %", "fig4: 75 %"]
+    assert len(lines) == 3 and "reached_final_length" in lines[2]
+
+
 def test_inputs_that_bypass_the_constructors_are_refused_at_the_boundary(to_30km):
     import equinox as eqx
 

@@ -123,9 +123,11 @@ class RetrievalProgress:
             self._bar.n = round(pct, 1)
             self._bar.set_postfix_str(self._describe(L_m, t_s, steps), refresh=True)
             return
+        crossed = []  # one line for the highest mark crossed (a segment may cross two)
         while self._marks and pct >= self._marks[0]:
-            mark = self._marks.pop(0)
-            self._line(f"{mark} % ({self._describe(L_m, t_s, steps)})")
+            crossed.append(self._marks.pop(0))
+        if crossed:
+            self._line(f"{crossed[-1]} % ({self._describe(L_m, t_s, steps)})")
 
     def close(self, outcome: str | None = None) -> None:
         """End the report.
