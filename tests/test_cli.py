@@ -118,7 +118,7 @@ def test_importing_the_package_does_not_start_jax():
 
 
 def test_sweep_uses_every_usable_core_by_default(monkeypatch):
-    """Without --cpu-devices, `sweep` (and `tune`) split the CPU into one JAX device per
+    """Without --cpu-devices, `sweep` splits the CPU into one JAX device per
     core the process may use, at most one per 4 samples of a chunk; a count forced by
     XLA_FLAGS, or an accelerator platform, is left alone; and JAX accepts the count."""
     from tether_jax.cli import _args

@@ -22,7 +22,6 @@ from ..reports.tuning_doc import SPECS, TuningReportSettings, run_scenario, writ
 from ..solve import SOLVERS
 from ..tuning import ADJOINTS, GradConfig, LossWeights, Objective
 from ._args import (
-    default_cpu_devices,
     finite_float,
     nonneg_int,
     optional_positive,
@@ -93,10 +92,9 @@ def _fields(text):
 
 
 def _devices(args) -> None:
-    if args.cpu_devices is not None:
-        set_cpu_devices(args.cpu_devices)
-    else:  # every usable core for the held-out Monte Carlo (docs/tuning.md)
-        set_cpu_devices(default_cpu_devices(None), default=True)
+    # one device unless asked: the training's gradient runs on one device, and how a
+    # split CPU affects it was not measured (the sweep's default split: cli/_sweep.py)
+    set_cpu_devices(args.cpu_devices)
 
 
 def cmd_tune(args) -> int:
@@ -317,8 +315,7 @@ def add_commands(subparsers) -> None:
             type=positive_int,
             default=None,
             dest="cpu_devices",
-            help="split the CPU into N JAX devices for the held-out Monte Carlo (default: "
-            "one per usable core)",
+            help="split the CPU into N JAX devices (used by the held-out Monte Carlo)",
         )
         p.add_argument(
             "--no-progress",
