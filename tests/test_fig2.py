@@ -72,5 +72,7 @@ def test_impulse(fig2_result, fig2_summary):
     floor_impulse = 3 * M_S * OMEGA**2 * (L_T * t_f - L_T * (np.exp(c * t_f) - 1) / c)
     h = _h(fig2_result)
     below = h["L"] < L_T
-    Tc_impulse = np.trapezoid(np.abs(h["T_c"][below]), h["t"][below])
+    y, t = np.abs(h["T_c"][below]), h["t"][below]
+    # the trapezoid rule written out (np.trapezoid is NumPy >= 2; the oldest supported is 1.26)
+    Tc_impulse = float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t)))
     assert Tc_impulse == pytest.approx(floor_impulse, rel=0.10)
