@@ -93,12 +93,12 @@ def main(argv=None) -> int:
 
     stages = ps.member_stages("fig4", args.batch)
     f, th, y = stages["residual"]
-    compiled = ps._timed_loop(f, th, y)
-    sec, _ = ps._loop_seconds(compiled, th, y, 5)
+    compiled = ps.timed_loop(f, th, y)
+    sec, _ = ps.loop_seconds(compiled, th, y, 5)
     f0, th0, y0 = stages["empty"]
-    base, _ = ps._loop_seconds(ps._timed_loop(f0, th0, y0), th0, y0, 5)
+    base, _ = ps.loop_seconds(ps.timed_loop(f0, th0, y0), th0, y0, 5)
     ns = 1e9 * max(sec - base, 0.0) / args.batch
-    cost = ps._cost(compiled, args.batch)
+    cost = ps.cost(compiled, args.batch)
     objs = sorted(dump.glob("*.o"))
     # the kernels of the timed-loop program: its module is the newest dumped with a loop
     mods = sorted({o.name.split(".obj-file.")[0] for o in objs if ".jit_run." in o.name})

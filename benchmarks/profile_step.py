@@ -143,7 +143,7 @@ def loop_body_counts(compiled, whole_program: bool = False) -> dict:
     return {"fusions": fus, "other_ops": other, "counts_exact": exact}
 
 
-def _cost(compiled, members: int) -> dict:
+def cost(compiled, members: int) -> dict:
     try:
         ca = compiled.cost_analysis()
         ca = ca[0] if isinstance(ca, list) else ca
@@ -277,7 +277,7 @@ def member_stages(scenario_name: str, batch: int):
     return {k: (f, theta, y_aug if k in aug else y) for k, f in stages.items()}
 
 
-def _timed_loop(member_fn, theta, y):
+def timed_loop(member_fn, theta, y):
     import jax
 
     vf = jax.vmap(member_fn)
@@ -288,7 +288,7 @@ def _timed_loop(member_fn, theta, y):
     return jax.jit(run).lower(1, theta, y).compile()
 
 
-def _loop_seconds(compiled, theta, y, reps: int) -> tuple[float, int]:
+def loop_seconds(compiled, theta, y, reps: int) -> tuple[float, int]:
     """(min seconds per iteration over reps, iterations) with n sized to ~LOOP_TARGET_S."""
     import jax
 
@@ -340,7 +340,7 @@ def measure(args) -> dict:
         empties = {}
         for key in ("empty", "empty_aug"):
             f, th, y = stages[key]
-            empties[key] = _loop_seconds(_timed_loop(f, th, y), th, y, args.reps)[0]
+            empties[key] = loop_seconds(timed_loop(f, th, y), th, y, args.reps)[0]
         for name in args.stages:
             if name.startswith("step"):
                 steps = args.steps if batch <= 1024 else max(args.steps // 4, 50)
@@ -359,18 +359,18 @@ def measure(args) -> dict:
                 row = {"seconds_per_iteration": best / n_steps, "iterations": n_steps}
                 row["ns_per_member"] = 1e9 * best / n_steps / batch
                 row.update(loop_body_counts(compiled, whole_program=True))
-                row.update(_cost(compiled, batch * n_steps))
+                row.update(cost(compiled, batch * n_steps))
             else:
                 f, th, y = stages[name]
                 t0 = time.perf_counter()
-                compiled = _timed_loop(f, th, y)
+                compiled = timed_loop(f, th, y)
                 compile_s = time.perf_counter() - t0
-                sec, n = _loop_seconds(compiled, th, y, args.reps)
+                sec, n = loop_seconds(compiled, th, y, args.reps)
                 base = empties["empty_aug" if y.shape[1] > 17 else "empty"]
                 row = {"seconds_per_iteration": sec, "iterations": n}
                 row["ns_per_member"] = 1e9 * max(sec - base, 0.0) / batch
                 row.update(loop_body_counts(compiled))
-                row.update(_cost(compiled, batch))  # one iteration is what XLA counts
+                row.update(cost(compiled, batch))  # one iteration is what XLA counts
             row.update(stage=name, batch=batch, compile_s=round(compile_s, 2))
             rows.append(row)
             print(

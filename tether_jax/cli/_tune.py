@@ -91,12 +91,6 @@ def _fields(text):
     return [f.strip() for f in text.split(",") if f.strip()]
 
 
-def _devices(args) -> None:
-    # one device unless asked: the training's gradient runs on one device, and how a
-    # split CPU affects it was not measured (the sweep's default split: cli/_sweep.py)
-    set_cpu_devices(args.cpu_devices)
-
-
 def cmd_tune(args) -> int:
     """`tether-jax tune`: tune the gains of a spec, write tuned.json, print the result.
 
@@ -111,7 +105,7 @@ def cmd_tune(args) -> int:
         KeyboardInterrupt: after Ctrl-C (the checkpoint keeps the last finished
             iteration; one line on stderr).
     """
-    _devices(args)
+    set_cpu_devices(args.cpu_devices)  # 1 device unless asked (not measured for tune)
     spec = tuning.as_spec(args.spec)
     objective, config = objective_from(args), grad_config_from(args)
     work = Path(args.out) if args.out else Path("out") / "tuning" / Path(args.spec).stem
@@ -198,7 +192,7 @@ def cmd_tune_report(args) -> int:
     Raises:
         ValueError: an unknown scenario, or bad settings.
     """
-    _devices(args)
+    set_cpu_devices(args.cpu_devices)  # 1 device unless asked (not measured for tune)
     for s in args.scenarios:
         if s not in SPECS:
             raise ValueError(f"unknown scenario {s!r} for tune-report; known: {', '.join(SPECS)}")
