@@ -112,8 +112,25 @@ from ._memory import (
     estimate_sample_bytes,
     solver_stages,
 )
-from ._sampling import Batch, draw, grid_size, make_batch, sample_inputs, sample_values
-from ._spec import SolverSpec, SweepSpec, base_inputs, load_spec, with_overrides
+from ._sampling import (
+    IMPORTANCE_COMPONENT_STREAM,
+    Batch,
+    draw,
+    grid_size,
+    make_batch,
+    random_fields,
+    sample_inputs,
+    sample_values,
+    standard_normal_draws,
+)
+from ._spec import (
+    ImportanceSampling,
+    SolverSpec,
+    SweepSpec,
+    base_inputs,
+    load_spec,
+    with_overrides,
+)
 from .fields import Target, resolve_field
 
 SOLVERS = tuple(_SOLVER_TABLE)  # the solver names a spec may give
@@ -136,6 +153,8 @@ __all__ = [
     "Batch",
     "ChunkMemoryError",
     "Distribution",
+    "IMPORTANCE_COMPONENT_STREAM",
+    "ImportanceSampling",
     "Grid",
     "LocalExecutor",
     "LogNormal",
@@ -162,6 +181,7 @@ __all__ = [
     "load_spec",
     "make_batch",
     "plan_chunks",
+    "random_fields",
     "resolve_field",
     "run_chunk",
     "run_into_store",
@@ -170,6 +190,7 @@ __all__ = [
     "sample_inputs",
     "sample_values",
     "solver_stages",
+    "standard_normal_draws",
     "status_counts",
     "todo_samples",
     "validate_inputs",

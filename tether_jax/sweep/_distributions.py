@@ -1,5 +1,11 @@
 """The distributions of a sweep spec's dispersions: each maps u in (0, 1) to a draw x by
-its inverse CDF (reproducible: `_sampling.py`), and a mode maps x to the field's value."""
+its inverse CDF (reproducible: `_sampling.py`), and a mode maps x to the field's value.
+
+Each random law also maps a standard-normal coordinate z to x exactly and back
+(`from_standard_normal`, `to_standard_normal`: the Rosenblatt transform of one
+independent input, x = F^-1(Phi(z)), written per law so that it is exact in the tails
+and differentiable in JAX).  Importance sampling (`SweepSpec.importance`) and the
+reliability analysis (`tether_jax.reliability`) work in z."""
 
 from __future__ import annotations
 
@@ -10,7 +16,9 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import ClassVar
 
+import jax.numpy as jnp
 import numpy as np
+from jax.scipy.special import ndtr, ndtri
 
 from ._checks import SweepSpecError, _integer, _number
 
@@ -103,6 +111,28 @@ class Normal(_Dist):
         """
         return self._center("", "mean", self.mean) + self.std * _std_normal_quantile(u)
 
+    def from_standard_normal(self, z):
+        """x = mean + std z (exact; JAX-differentiable).
+
+        Args:
+            z: standard-normal coordinate(s).
+
+        Returns:
+            The draw(s) x (before the mode).
+        """
+        return self._center("", "mean", self.mean) + self.std * jnp.asarray(z)
+
+    def to_standard_normal(self, x):
+        """z = (x - mean) / std, the inverse of `from_standard_normal` (std > 0).
+
+        Args:
+            x: draw(s) (before the mode).
+
+        Returns:
+            The standard-normal coordinate(s) z.
+        """
+        return (jnp.asarray(x) - self._center("", "mean", self.mean)) / self.std
+
 
 @dataclass(frozen=True, kw_only=True)
 class Uniform(_Dist):
@@ -146,6 +176,28 @@ class Uniform(_Dist):
             The draw x (before the mode).
         """
         return self.low + (self.high - self.low) * u
+
+    def from_standard_normal(self, z):
+        """x = low + (high - low) Phi(z) (JAX-differentiable).
+
+        Args:
+            z: standard-normal coordinate(s).
+
+        Returns:
+            The draw(s) x (before the mode).
+        """
+        return self.low + (self.high - self.low) * ndtr(jnp.asarray(z))
+
+    def to_standard_normal(self, x):
+        """z = Phi^-1((x - low) / (high - low)), the inverse of `from_standard_normal`.
+
+        Args:
+            x: draw(s) in (low, high) (before the mode).
+
+        Returns:
+            The standard-normal coordinate(s) z.
+        """
+        return ndtri((jnp.asarray(x) - self.low) / (self.high - self.low))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -193,6 +245,30 @@ class LogNormal(_Dist):
         """
         median = 1.0 if self.median is None else self.median
         return median * math.exp(self.sigma * _std_normal_quantile(u))
+
+    def from_standard_normal(self, z):
+        """x = median exp(sigma z) (exact; JAX-differentiable).
+
+        Args:
+            z: standard-normal coordinate(s).
+
+        Returns:
+            The draw(s) x (before the mode).
+        """
+        median = 1.0 if self.median is None else self.median
+        return median * jnp.exp(self.sigma * jnp.asarray(z))
+
+    def to_standard_normal(self, x):
+        """z = ln(x / median) / sigma, the inverse of `from_standard_normal` (sigma > 0).
+
+        Args:
+            x: draw(s) > 0 (before the mode).
+
+        Returns:
+            The standard-normal coordinate(s) z.
+        """
+        median = 1.0 if self.median is None else self.median
+        return jnp.log(jnp.asarray(x) / median) / self.sigma
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -263,6 +339,47 @@ class TruncNormal(_Dist):
         z = min(max(z, a), b)
         return m + self.std * sign * z
 
+    def from_standard_normal(self, z):
+        """x = F^-1(Phi(z)) of the truncated law (JAX-differentiable; increasing in z).
+
+        Computed on the side of the mean where the normal CDF is accurate (as
+        `quantile`), so that both tails of z reach the bounds without cancellation.
+
+        Args:
+            z: standard-normal coordinate(s).
+
+        Returns:
+            The draw(s) x in [low, high] (before the mode).
+        """
+        m = self._center("", "mean", self.mean)
+        a, b = self._bounds()
+        z = jnp.asarray(z)
+        if a > 0:  # upper tail: the mirror image, z -> -z
+            pa, pb = _std_normal_cdf(-b), _std_normal_cdf(-a)
+            y = ndtri(pa + ndtr(-z) * (pb - pa))
+            return m - self.std * jnp.clip(y, -b, -a)
+        pa, pb = _std_normal_cdf(a), _std_normal_cdf(b)
+        y = ndtri(pa + ndtr(z) * (pb - pa))
+        return m + self.std * jnp.clip(y, a, b)
+
+    def to_standard_normal(self, x):
+        """The inverse of `from_standard_normal`.
+
+        Args:
+            x: draw(s) in (low, high) (before the mode).
+
+        Returns:
+            The standard-normal coordinate(s) z.
+        """
+        m = self._center("", "mean", self.mean)
+        a, b = self._bounds()
+        y = (jnp.asarray(x) - m) / self.std
+        if a > 0:
+            pa, pb = _std_normal_cdf(-b), _std_normal_cdf(-a)
+            return -ndtri((ndtr(-y) - pa) / (pb - pa))
+        pa, pb = _std_normal_cdf(a), _std_normal_cdf(b)
+        return ndtri((ndtr(y) - pa) / (pb - pa))
+
 
 @dataclass(frozen=True, kw_only=True)
 class Grid(_Dist):
@@ -327,6 +444,9 @@ DISTRIBUTIONS: dict[str, type[_Dist]] = {
 
 
 Distribution = Normal | Uniform | LogNormal | TruncNormal | Grid
+
+# the laws with a standard-normal transform (every one but Grid)
+RandomDistribution = Normal | Uniform | LogNormal | TruncNormal
 
 
 def distribution_from_dict(table: Mapping, where: str = "dispersion") -> Distribution:

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 import jax
 import numpy as np
+from jax.scipy.special import ndtri
 
 from ..model import Params, Scenario
 from ._batches import _broadcast, _invalid_rows, _put_row, _row, validate_inputs
@@ -65,11 +66,69 @@ def draw(spec: SweepSpec, indices) -> dict[str, np.ndarray]:
     for k, pts in reversed(grids):  # last grid field varies fastest
         out[k] = pts[rem % len(pts)]
         rem = rem // len(pts)
-    for k, d in spec.dispersions.items():
-        if not isinstance(d, Grid):
-            u = _uniforms(spec.seed, k, indices)
-            out[k] = np.array([d.quantile(x) for x in u], dtype=np.float64)
+    if spec.importance is None:
+        for k, d in spec.dispersions.items():
+            if not isinstance(d, Grid):
+                u = _uniforms(spec.seed, k, indices)
+                out[k] = np.array([d.quantile(x) for x in u], dtype=np.float64)
+    else:
+        names, z, _ = standard_normal_draws(spec, indices)
+        for i, k in enumerate(names):
+            out[k] = np.asarray(spec.dispersions[k].from_standard_normal(z[:, i]), np.float64)
     return {k: out[k] for k in spec.dispersions}
+
+
+IMPORTANCE_COMPONENT_STREAM = "importance.component"  # the stream of the mixture's choice
+
+
+def random_fields(spec: SweepSpec) -> tuple[str, ...]:
+    """The dispersed fields with a random (not grid) law, in spec order.
+
+    Args:
+        spec: the `SweepSpec`.
+
+    Returns:
+        Their field paths: the axes of the standard-normal space.
+    """
+    return tuple(k for k, d in spec.dispersions.items() if not isinstance(d, Grid))
+
+
+def standard_normal_draws(
+    spec: SweepSpec, indices
+) -> tuple[tuple[str, ...], np.ndarray, np.ndarray]:
+    """The standard-normal coordinates u of the random draws of the sample indices.
+
+    u = Phi^-1(U) of each field's reproducible uniform U, plus the center of the
+    sample's mixture component when the spec has `importance` (the component is drawn
+    from the uniform of the stream `IMPORTANCE_COMPONENT_STREAM`).  Without importance,
+    `from_standard_normal(u)` of each law gives the spec's draws (to rounding; a
+    truncated normal whose interval lies above its mean draws the mirror image, see
+    `TruncNormal.from_standard_normal`).
+
+    Args:
+        spec: the `SweepSpec`.
+        indices: the sample indices.
+
+    Returns:
+        (fields, u, component): the `random_fields`, u of shape (n, len(fields)) and the
+        mixture component of each sample (all 0 without importance).
+
+    Raises:
+        ValueError: a negative index.
+    """
+    indices = _indices(indices)
+    names = random_fields(spec)
+    u = np.empty((len(indices), len(names)), dtype=np.float64)
+    for i, k in enumerate(names):
+        u[:, i] = np.asarray(ndtri(_uniforms(spec.seed, k, indices)), dtype=np.float64)
+    comp = np.zeros(len(indices), dtype=np.int64)
+    imp = spec.importance
+    if imp is not None:
+        edges = np.cumsum(imp.weights)[:-1]
+        comp = np.searchsorted(edges, _uniforms(spec.seed, IMPORTANCE_COMPONENT_STREAM, indices))
+        shifts = np.array([[c.get(k, 0.0) for k in names] for c in imp.centers], np.float64)
+        u = u + shifts.reshape(len(imp.centers), len(names))[comp]
+    return names, u, comp
 
 
 def sample_values(spec: SweepSpec, indices, base=None) -> dict[str, np.ndarray]:

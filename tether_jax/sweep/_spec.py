@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -18,7 +19,7 @@ from ..model import SCENARIOS, ModelOptions, Params, Scenario, get_scenario
 from ..solve import SOLVERS, SolverConfig
 from ._batches import _broadcast, _invalid_rows, _to_numpy, validate_inputs
 from ._checks import SweepSpecError, _integer, _number
-from ._distributions import Distribution, _Dist, _probe_values, distribution_from_dict
+from ._distributions import Distribution, Grid, _Dist, _probe_values, distribution_from_dict
 from .fields import Target, resolve_field
 
 
@@ -87,7 +88,118 @@ class SolverSpec:
         return dataclasses.asdict(self)
 
 
-_SPEC_KEYS = ("scenario", "samples", "seed", "chunk", "set", "options", "solver", "dispersions")
+_SPEC_KEYS = (
+    "scenario",
+    "samples",
+    "seed",
+    "chunk",
+    "set",
+    "options",
+    "solver",
+    "dispersions",
+    "importance",
+)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ImportanceSampling:
+    """Draw the random dispersions from a shifted standard-normal mixture.
+
+    Without it a sample's standard-normal coordinates are z = Phi^-1(U) (U the sample's
+    reproducible uniform per field, `_sampling.py`).  With it, sample i takes component j
+    of the mixture (j drawn from its own reproducible uniform, with probability
+    weights[j]) and u = z + centers[j]; each field's value is then
+    `from_standard_normal(u)` of its law.  The density of u is
+    h(u) = sum_j weights[j] phi(u - centers[j]); `tether_jax.reliability` turns a
+    store of such samples into an unbiased failure probability with the likelihood ratio
+    phi(u) / h(u).  A TOML spec gives it as
+
+        [importance]
+        weights = [1.0]
+        [[importance.centers]]
+        "q0.alpha" = 2.5              # standard-normal units; fields left out: 0
+
+    Attributes:
+        centers: per component, {field path: shift in standard-normal units}; every
+            path a dispersed field with a random (not grid) law.
+        weights: per component, its probability (> 0; normalized at construction).
+
+    Raises:
+        SweepSpecError: no component, a non-finite shift, a weight <= 0, or the lengths
+            of centers and weights differ (`check`, at the spec's construction).
+    """
+
+    centers: tuple[Mapping[str, float], ...]
+    weights: tuple[float, ...] | None = None
+
+    def check(self, dispersions: Mapping[str, Distribution], where: str = "importance"):
+        """Validate against the spec's dispersions and normalize in place.
+
+        Args:
+            dispersions: the spec's {field: distribution}.
+            where: prefix of the error messages.
+
+        Raises:
+            SweepSpecError: as in the class docstring, or a center naming a field that is
+                not a random dispersion.
+        """
+        centers = self.centers
+        if isinstance(centers, Mapping) or not isinstance(centers, tuple | list) or not centers:
+            raise SweepSpecError(f"{where}: 'centers' must be a non-empty list of tables")
+        clean = []
+        for j, c in enumerate(centers):
+            if not isinstance(c, Mapping):
+                raise SweepSpecError(f"{where}.centers[{j}]: must be a table {{field = shift}}")
+            row = {}
+            for k, v in c.items():
+                d = dispersions.get(k)
+                if d is None or isinstance(d, Grid):
+                    raise SweepSpecError(
+                        f"{where}.centers[{j}]: {k!r} is not a random dispersion of the spec"
+                    )
+                row[k] = _number(f"{where}.centers[{j}]", k, v)
+            clean.append(row)
+        w = self.weights
+        if w is None:
+            w = [1.0] * len(clean)
+        if isinstance(w, str | Mapping) or len(w) != len(clean):
+            raise SweepSpecError(f"{where}: 'weights' must list one number per center")
+        w = [_number(f"{where}", "weights[]", v) for v in w]
+        if not all(v > 0 for v in w):
+            raise SweepSpecError(f"{where}: every weight must be > 0, got {w}")
+        total = math.fsum(w)
+        object.__setattr__(self, "centers", tuple(clean))
+        object.__setattr__(self, "weights", tuple(v / total for v in w))
+
+    def to_dict(self) -> dict:
+        """The table: {"centers": [...], "weights": [...]}."""
+        return {"centers": [dict(c) for c in self.centers], "weights": list(self.weights)}
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> ImportanceSampling:
+        """From its TOML/JSON table (checked by the spec).
+
+        Args:
+            d: {"centers": [...], "weights": [...]}.
+
+        Returns:
+            The `ImportanceSampling`.
+
+        Raises:
+            SweepSpecError: not a table, or an unknown key.
+        """
+        if isinstance(d, ImportanceSampling):
+            return d
+        if not isinstance(d, Mapping):
+            raise SweepSpecError("importance: must be a table with 'centers'")
+        bad = [k for k in d if k not in ("centers", "weights")]
+        if bad or "centers" not in d:
+            raise SweepSpecError("importance: expected the keys 'centers' and (optional) 'weights'")
+        c = d["centers"]
+        return cls(
+            centers=tuple(c) if isinstance(c, list | tuple) else c,
+            weights=None if d.get("weights") is None else tuple(d["weights"]),
+        )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -110,6 +222,9 @@ class SweepSpec:
         options: `ModelOptions` fields of the preset (booleans, numbers or strings).
         solver: the `SolverSpec` of every sample.
         chunk: the samples per vmapped batch (>= 1).
+        importance: None (draws from the dispersions' own laws), or the
+            `ImportanceSampling` mixture the random draws are taken from (a table is
+            converted).
 
     Raises:
         SweepSpecError: at construction, naming the first invalid entry.
@@ -123,6 +238,7 @@ class SweepSpec:
     options: Mapping[str, Any] = field(default_factory=dict)
     solver: SolverSpec = field(default_factory=SolverSpec)
     chunk: int = 64
+    importance: ImportanceSampling | None = None
 
     def __post_init__(self):
         if self.scenario not in SCENARIOS:
@@ -164,11 +280,19 @@ class SweepSpec:
             _check_reachable(path, d, resolve_field(path, preset), preset)
             disp[path] = d
         object.__setattr__(self, "dispersions", disp)
+        if self.importance is not None:
+            imp = ImportanceSampling.from_dict(self.importance)
+            imp.check(disp)
+            object.__setattr__(self, "importance", imp)
 
     # ---- serialization ---------------------------------------------------------------
     def to_dict(self) -> dict:
-        """The spec as a plain, JSON-ready dict (the keys of a TOML spec)."""
-        return {
+        """The spec as a plain, JSON-ready dict (the keys of a TOML spec).
+
+        "importance" appears only when set (a plain spec's dict, and so its
+        `spec_hash`, is what it was before importance sampling existed).
+        """
+        d = {
             "scenario": self.scenario,
             "samples": self.samples,
             "seed": self.seed,
@@ -178,6 +302,9 @@ class SweepSpec:
             "solver": self.solver.to_dict(),
             "dispersions": {k: d.to_dict() for k, d in self.dispersions.items()},
         }
+        if self.importance is not None:
+            d["importance"] = self.importance.to_dict()
+        return d
 
     def identity(self) -> dict:
         """What defines the samples and their results: everything but samples and chunk.
@@ -251,6 +378,7 @@ class SweepSpec:
                 "dispersions",
                 leaf=lambda v: isinstance(v, Mapping) and "dist" in v,
             ),
+            importance=d.get("importance"),
         )
 
 
