@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1] / "tether_jax"
-LAYERS = ("model", "solve", "sweep", "tuning", "reports", "cli")
+LAYERS = ("model", "solve", "sweep", "tuning", "reliability", "reports", "cli")
 LEAVES = ("io", "plots", "progress", "version")
 OUTSIDE = ("__init__", "_runtime", "_deprecated")
 

@@ -1,4 +1,7 @@
-"""Command-line interface: `tether-jax simulate | modes | reproduce | sweep | report`.
+"""Command-line interface: `tether-jax simulate | modes | reproduce | sweep | report | ...`.
+
+The verbs: simulate, modes, reproduce, sweep, report, tune, tune-report, reliability and
+reliability-report (`tether-jax --help`).
 
 Bad input (unknown scenario, lengths outside (0, L_initial], malformed numbers) ends
 with a one-line error on stderr and exit code 2; never a traceback.
@@ -8,7 +11,7 @@ from __future__ import annotations
 
 import sys
 
-from . import _simulate, _sweep, _tune
+from . import _reliability, _simulate, _sweep, _tune
 from ._args import CLIError, Parser
 
 
@@ -17,13 +20,15 @@ def build_parser() -> Parser:
 
     Returns:
         The `Parser` with the subcommands `simulate`, `modes`, `reproduce`, `sweep`,
-        `report`, `tune` and `tune-report`, each with its handler as `func`.
+        `report`, `tune`, `tune-report`, `reliability` and `reliability-report`, each
+        with its handler as `func`.
     """
     p = Parser(prog="tether-jax", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True, parser_class=Parser)
     _simulate.add_commands(sub)
     _sweep.add_commands(sub)
     _tune.add_commands(sub)
+    _reliability.add_commands(sub)
     return p
 
 

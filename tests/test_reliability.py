@@ -1,0 +1,367 @@
+"""Issue 16: rare-failure probabilities by FORM and importance sampling.
+
+The transforms to standard-normal space against SciPy's laws, the spec's importance
+table, FORM on analytic limit states with known design points, the estimators against
+exact probabilities, and the margin's gradient through the solve against central
+differences."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy import stats
+
+import tether_jax.reliability as rel
+import tether_jax.tuning as tu
+from tether_jax.sweep import (
+    LogNormal,
+    Normal,
+    SweepSpec,
+    SweepSpecError,
+    TruncNormal,
+    Uniform,
+    draw,
+    load_spec,
+    standard_normal_draws,
+)
+from tether_jax.sweep.report import wilson
+
+U = np.array([-3.0, -1.0, -0.2, 0.0, 0.7, 1.5, 4.0])
+
+LAWS = [
+    (Normal(mean=1.0, std=2.0), stats.norm(1.0, 2.0)),
+    (LogNormal(median=190e9, sigma=0.05), stats.lognorm(0.05, scale=190e9)),
+    (Uniform(low=-1.0, high=3.0), stats.uniform(-1.0, 4.0)),
+    (TruncNormal(mean=170.0, std=5.0, low=150.0, high=190.0), stats.truncnorm(-4, 4, 170, 5)),
+    # an interval above the mean: the mirrored branch
+    (TruncNormal(mean=0.0, std=1.0, low=1.0, high=3.0), stats.truncnorm(1, 3, 0, 1)),
+    (TruncNormal(mean=2.2, std=0.2, low=1.8, high=2.6), stats.truncnorm(-2, 2, 2.2, 0.2)),
+]
+
+
+@pytest.mark.parametrize("law,ref", LAWS, ids=lambda v: getattr(v, "kind", ""))
+def test_transform_to_standard_normal_and_back_matches_scipy(law, ref):
+    """x = F^-1(Phi(u)) for each law, against SciPy's ppf (an independent
+    implementation), and u = Phi^-1(F(x)) back to 1e-9."""
+    x = np.asarray(law.from_standard_normal(U))
+    np.testing.assert_allclose(x, ref.ppf(stats.norm.cdf(U)), rtol=1e-10, atol=1e-12)
+    inner = np.abs(U) <= 3  # Phi(4) rounds too close to 1 for some laws' inverse
+    back = np.asarray(law.to_standard_normal(x[inner]))
+    np.testing.assert_allclose(back, U[inner], atol=1e-8)
+    # the derivative dx/du = phi(u) / f(x) (JAX autodiff against the densities)
+    d = np.asarray(jax.vmap(jax.grad(law.from_standard_normal))(jnp.asarray(U[inner])))
+    np.testing.assert_allclose(d, stats.norm.pdf(U[inner]) / ref.pdf(x[inner]), rtol=1e-7)
+
+
+def test_hand_values_of_the_transforms():
+    """Values worked out by hand: a normal shifts and scales, a lognormal exponentiates, a
+    uniform takes Phi(1) = 0.8413447460685429 of its width."""
+    assert float(Normal(mean=1.0, std=2.0).from_standard_normal(1.5)) == pytest.approx(4.0)
+    ln = LogNormal(median=2.0, sigma=0.5).from_standard_normal(-1.0)
+    assert float(ln) == pytest.approx(2.0 * math.exp(-0.5), rel=1e-15)
+    un = Uniform(low=-1.0, high=3.0).from_standard_normal(1.0)
+    assert float(un) == pytest.approx(-1.0 + 4.0 * 0.8413447460685429, rel=1e-14)
+    tn = TruncNormal(mean=170.0, std=5.0, low=150.0, high=190.0)
+    assert float(tn.from_standard_normal(0.0)) == pytest.approx(170.0, abs=1e-9)
+
+
+FIG4 = "examples/sweeps/fig4-dispersions.toml"
+
+
+def test_standard_normal_draws_reproduce_the_sweep_draws():
+    """Without importance, from_standard_normal(u) of the draws' u is the sweep's draw (to
+    rounding): one sample space for sweeps, FORM and importance sampling."""
+    spec = load_spec(FIG4)
+    idx = np.arange(40)
+    x = draw(spec, idx)
+    names, u, comp = standard_normal_draws(spec, idx)
+    assert names == tuple(spec.dispersions) and not comp.any()
+    for i, k in enumerate(names):
+        y = np.asarray(spec.dispersions[k].from_standard_normal(u[:, i]))
+        np.testing.assert_allclose(y, x[k], rtol=1e-13, atol=1e-18)
+
+
+def test_importance_table_shifts_the_draws_and_keeps_plain_specs_unchanged():
+    spec = load_spec(FIG4)
+    # a plain spec's identity is what it was before `importance` existed (stores resume)
+    assert "importance" not in spec.to_dict()
+    assert spec.spec_hash == "4861591f88efd5e18ddcc8ffa808f2969bc24cbc86b0f88bd0cd3e2a1f85440f"
+    imp = {"centers": [{"q0.alpha": 2.0}, {"params.m_s": -1.5}], "weights": [3.0, 1.0]}
+    s2 = SweepSpec.from_dict({**spec.to_dict(), "importance": imp})
+    assert s2.importance.weights == (0.75, 0.25)
+    assert s2.spec_hash != spec.spec_hash
+    assert SweepSpec.from_dict(s2.to_dict()).spec_hash == s2.spec_hash  # round trip
+    idx = np.arange(2000)
+    _, u0, _ = standard_normal_draws(spec, idx)
+    names, u, comp = standard_normal_draws(s2, idx)
+    shift = np.zeros((2, len(names)))
+    shift[0, names.index("q0.alpha")] = 2.0
+    shift[1, names.index("params.m_s")] = -1.5
+    np.testing.assert_allclose(u - u0, shift[comp], atol=1e-15)
+    # component frequencies: binomial(2000, 0.75) within 4 standard deviations
+    assert abs(np.mean(comp == 0) - 0.75) < 4 * math.sqrt(0.75 * 0.25 / 2000)
+    x = draw(s2, idx[:5])
+    a = s2.dispersions["q0.alpha"]
+    np.testing.assert_allclose(x["q0.alpha"], np.asarray(a.from_standard_normal(u[:5, 0])))
+
+
+@pytest.mark.parametrize(
+    "bad,match",
+    [
+        ({"centers": [{"q0.nope": 1.0}]}, "not a random dispersion"),
+        ({"centers": []}, "non-empty list"),
+        ({"centers": [{"q0.alpha": 1.0}], "weights": [0.0]}, "weight must be > 0"),
+        ({"centers": [{"q0.alpha": 1.0}], "weights": [1.0, 2.0]}, "one number per center"),
+        ({"centers": [{"q0.alpha": float("nan")}]}, "finite"),
+        ({"middle": 1}, "expected the keys"),
+    ],
+)
+def test_invalid_importance_tables_are_refused(bad, match):
+    spec = load_spec(FIG4)
+    with pytest.raises(SweepSpecError, match=match):
+        SweepSpec.from_dict({**spec.to_dict(), "importance": bad})
+
+
+def test_standard_space_refuses_grid_dispersions():
+    spec = load_spec(FIG4)
+    d = spec.to_dict()
+    d["dispersions"]["params.m_s"] = {"dist": "grid", "values": [160.0, 180.0]}
+    with pytest.raises(SweepSpecError, match="is a grid"):
+        rel.standard_space(SweepSpec.from_dict(d))
+
+
+def test_standard_space_applies_modes_and_sets_the_inputs():
+    """u = 0 is the median of every input (after its mode), and `apply` sets exactly the
+    dispersed fields of (params, scenario)."""
+    spec = load_spec(FIG4)
+    sp = rel.standard_space(spec)
+    v0 = np.asarray(sp.values(np.zeros(sp.dim)))
+    med = dict(zip(sp.names, v0, strict=True))
+    assert med["q0.alpha"] == pytest.approx(math.pi + math.radians(15.0))  # offset of 0
+    assert med["params.youngs_modulus"] == pytest.approx(190e9)
+    assert med["params.m_s"] == pytest.approx(170.0)
+    u = np.linspace(-1, 1, sp.dim)
+    v = np.asarray(sp.values(u))
+    np.testing.assert_allclose(np.asarray(sp.coordinates(v)), u, atol=1e-9)
+    params, scenario = sp.apply(jnp.asarray(v))
+    assert float(params.m_s) == pytest.approx(v[sp.names.index("params.m_s")])
+    assert float(scenario.q0[0]) == pytest.approx(v[0])
+    assert float(scenario.q0[1]) == pytest.approx(v[1])
+
+
+# ---- FORM on analytic limit states ---------------------------------------------------
+
+
+def _batched(g):
+    vg = jax.jit(jax.vmap(jax.value_and_grad(g)))
+    return lambda u: tuple(np.asarray(a) for a in vg(jnp.asarray(u)))
+
+
+def test_form_finds_the_design_point_of_a_linear_limit_state():
+    """g(u) = beta - a.u/|a|: u* = beta a/|a|, P_FORM = Phi(-beta) exactly; HL-RF lands on
+    it in one step from any start."""
+    a = jnp.array([1.0, -2.0, 0.5, 3.0])
+    beta = 3.2
+    fn = _batched(lambda u: beta - jnp.dot(a, u) / jnp.linalg.norm(a))
+    starts = np.array([[0.0, 0, 0, 0], [1.0, 1, -1, 0.5], [-2.0, 0, 1, 0]])
+    pts = rel.form(fn, starts)
+    for p in pts:
+        assert p.converged and p.iterations <= 3
+        np.testing.assert_allclose(p.u, beta * np.asarray(a) / np.linalg.norm(a), atol=1e-9)
+        assert p.beta == pytest.approx(beta, abs=1e-9)
+        assert p.p_form == pytest.approx(stats.norm.sf(beta), rel=1e-9)
+        np.testing.assert_allclose(np.sum(p.alpha**2), 1.0)
+    assert len(rel.distinct_points(pts)) == 1
+
+
+def test_form_finds_both_design_points_of_a_parabolic_limit_state():
+    """g(u) = b - u1 - k u2^2 with b = 3, k = 1/4: min |u| on g = 0 is at u2^2 =
+    (b - 1/(2k))/k = 4, u1 = 2, beta = 2 sqrt 2 (by hand), twice (u2 = +-2): two failure
+    regions, found from different starts."""
+    fn = _batched(lambda u: 3.0 - u[0] - 0.25 * u[1] ** 2)
+    starts = np.array([[0.0, 0.3], [0.0, -0.3], [1.0, 2.0], [1.0, -2.0]])
+    tight = rel.FormSettings(max_iterations=100, tol_g=1e-12, tol_direction=1e-12)
+    pts = rel.form(fn, starts, tight)
+    assert all(p.converged for p in pts)
+    for p in pts:
+        assert p.beta == pytest.approx(2 * math.sqrt(2), abs=1e-6)
+        assert abs(p.u[0]) == pytest.approx(2.0, abs=1e-5)
+        assert abs(p.u[1]) == pytest.approx(2.0, abs=1e-5)
+    groups = rel.distinct_points(pts)
+    assert len(groups) == 2 and sorted(len(g) for g in groups) == [2, 2]
+
+
+def test_form_settings_are_validated():
+    with pytest.raises(ValueError, match="max_iterations"):
+        rel.FormSettings(max_iterations=0)
+    with pytest.raises(ValueError, match="tol_g"):
+        rel.FormSettings(tol_g=-1.0)
+    with pytest.raises(ValueError, match="not finite at start"):
+        rel.form(lambda u: (np.full(len(u), np.nan), np.zeros_like(u)), np.zeros((1, 2)))
+
+
+# ---- estimators ---------------------------------------------------------------------
+
+
+def test_monte_carlo_estimate_is_the_fraction_with_the_wilson_interval():
+    f = np.zeros(1000, dtype=bool)
+    f[:38] = True
+    e = rel.monte_carlo(f)
+    assert e.p == 0.038 and e.failures == 38 and e.samples == 1000
+    assert (e.low, e.high) == pytest.approx(wilson(38, 1000))
+    assert e.cov == pytest.approx(math.sqrt(0.962 / 38))
+
+
+def test_mixture_density_of_one_component_is_the_shifted_normal():
+    u = np.random.default_rng(1).standard_normal((20, 3))
+    c = np.array([[1.0, -2.0, 0.5]])
+    np.testing.assert_allclose(
+        rel.log_mixture_pdf(u, c, [1.0]), stats.multivariate_normal(c[0]).logpdf(u), rtol=1e-12
+    )
+    two = rel.log_mixture_pdf(u, np.vstack([c, -c]), [0.3, 0.7])
+    ref = np.log(
+        0.3 * stats.multivariate_normal(c[0]).pdf(u) + 0.7 * stats.multivariate_normal(-c[0]).pdf(u)
+    )
+    np.testing.assert_allclose(two, ref, rtol=1e-12)
+
+
+def _parabolic_exact(b, k):
+    """P(u1 > b - k u2^2) = E[Phi(k u2^2 - b)] by Gauss-Hermite quadrature in u2."""
+    x, w = np.polynomial.hermite_e.hermegauss(200)
+    return float(np.sum(w * stats.norm.cdf(k * x**2 - b)) / math.sqrt(2 * math.pi))
+
+
+@pytest.mark.parametrize("b,k", [(3.5, 0.0), (3.0, 0.25), (4.5, 0.1)])
+def test_importance_sampling_around_the_design_points_is_unbiased(b, k):
+    """Importance sampling centred at the FORM design point(s) of g = b - u1 - k u2^2 (in 4
+    dimensions) against the exact probability: within the 95 % interval widened to 3
+    standard errors (a fixed seed, so the check is deterministic), with a relative error
+    far below what plain Monte Carlo gets from the same 4000 samples."""
+    fn = _batched(lambda u: b - u[0] - k * u[1] ** 2)
+    starts = np.array([[0.0, 0.5, 0, 0], [0.0, -0.5, 0, 0]])
+    pts = rel.form(fn, starts, rel.FormSettings(max_iterations=40))
+    groups = rel.distinct_points(pts)
+    centers = np.array([pts[g[0]].u for g in groups])
+    weights = np.array([pts[g[0]].p_form for g in groups])
+    weights /= weights.sum()
+    rng = np.random.default_rng(7)
+    n = 4000
+    comp = rng.choice(len(centers), size=n, p=weights)
+    u = rng.standard_normal((n, 4)) + centers[comp]
+    failed = fn(u)[0] <= 0
+    lr = rel.log_std_normal_pdf(u) - rel.log_mixture_pdf(u, centers, weights)
+    e = rel.importance(failed, lr)
+    exact = _parabolic_exact(b, k)
+    se = e.cov * e.p
+    assert abs(e.p - exact) <= 3 * se
+    assert e.low <= exact <= e.high or abs(e.p - exact) <= 3 * se
+    assert e.cov < 0.1  # plain Monte Carlo: sqrt((1 - P) / (n P)) ~ 0.5 to 3 here
+    assert rel.monte_carlo_equivalent(e.p, e.cov) > 10 * n
+
+
+def test_importance_with_no_failure_gives_a_bound_not_a_zero_interval():
+    e = rel.importance(np.zeros(100, dtype=bool), np.full(100, -2.0))
+    assert e.p == 0.0 and e.high == pytest.approx(3 / 100 * math.exp(-2.0)) and e.failures == 0
+
+
+def test_failure_indicator_counts_slack_and_below_floor_and_leaves_the_unknown_out():
+    from tether_jax.solve import Status
+
+    st = np.array(
+        [
+            Status.REACHED_FINAL_LENGTH,
+            Status.SLACK,
+            Status.REACHED_FINAL_LENGTH,
+            Status.SOLVER_FAILURE,
+            Status.INVALID_INPUT,
+        ]
+    )
+    failed, definite = rel.failure_indicator(st, np.array([0.5, 0.0, 0.1, np.nan, np.nan]), 0.2)
+    assert failed.tolist() == [False, True, True, False, False]
+    assert definite.tolist() == [True, True, True, False, False]
+
+
+# ---- the margin of a retrieval ---------------------------------------------------------
+
+SHORT = {"params.L_final": 50e3}  # Fig. 4, 100 -> 50 km: the Eq. 17 phase
+
+
+@pytest.mark.slow
+def test_soft_margin_gradient_matches_central_differences_and_the_exact_margin():
+    """The gradient of g(u) through the differentiable solve (Fig. 4, 100 -> 50 km) against
+    central differences of g along three inputs, and g against the exact margin of the
+    forward simulation (min tension - floor; the soft minimum is below the hard one by
+    about tau ln(duration near the minimum / W), a few tau)."""
+    spec = load_spec(FIG4)
+    spec = dataclasses.replace(spec, set={**spec.set, **SHORT})
+    sp = rel.standard_space(spec)
+    obj = tu.Objective()
+    cfg = tu.GradConfig(rtol=1e-10, atol=1e-12)
+    u0 = np.zeros(sp.dim)
+    u0[0], u0[6] = 0.5, -0.5
+
+    def g(u):
+        return rel.soft_margin(u, sp, obj, cfg)[0]
+
+    gj = jax.jit(g)
+    grad = np.asarray(jax.jit(jax.grad(g))(jnp.asarray(u0)))
+    h = 1e-3
+    for i in (
+        sp.names.index("q0.alpha"),
+        sp.names.index("params.m_s"),
+        sp.names.index("params.youngs_modulus"),
+    ):
+        e = np.zeros(sp.dim)
+        e[i] = h
+        fd = (float(gj(u0 + e)) - float(gj(u0 - e))) / (2 * h)
+        assert grad[i] == pytest.approx(fd, rel=2e-3, abs=1e-6)
+    exact = rel.exact_margins(sp, np.stack([u0]), float(obj.tension_floor))
+    assert exact["status"][0] == 0
+    soft = float(gj(u0))
+    assert 0 <= exact["margin"][0] - soft <= 10 * obj.tension_temperature
+
+
+def _cli(args):
+    import subprocess
+    import sys
+
+    return subprocess.run(
+        [sys.executable, "-m", "tether_jax.cli", *args], capture_output=True, text=True, timeout=300
+    )
+
+
+def test_reliability_cli_refuses_bad_input_in_one_line(tmp_path):
+    """A missing spec, a spec with a grid dispersion and an unreadable --values file: one
+    line on stderr and exit code 2, before any compute."""
+    grid = tmp_path / "grid.toml"
+    grid.write_text(
+        'scenario = "fig4"\nsamples = 4\nseed = 1\n[dispersions]\n'
+        '"params.m_s" = { dist = "grid", values = [160.0, 180.0] }\n'
+    )
+    bad = tmp_path / "values.json"
+    bad.write_text('{"gains.K_c": "high"}')
+    cases = [
+        (["reliability", str(tmp_path / "missing.toml")], "no such file"),
+        (["reliability", str(grid), "--out", str(tmp_path / "o")], "is a grid"),
+        (["reliability", FIG4, "--values", str(bad), "--out", str(tmp_path / "o")], "--values"),
+        (["reliability", FIG4, "--starts", "0"], "must be"),
+    ]
+    for args, needle in cases:
+        r = _cli(args)
+        lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+        assert r.returncode == 2 and len(lines) == 1 and needle in lines[0], (args, r.stderr)
+        assert "Traceback" not in r.stderr
+
+
+def test_read_values_takes_a_flat_table_or_a_tuning_output(tmp_path):
+    from tether_jax.cli._reliability import read_values
+
+    (tmp_path / "a.json").write_text('{"gains.K_c": 1.5}')
+    (tmp_path / "b.json").write_text('{"tuned": {"gains.K_c": 2.5}, "paper": {"cases": 3}}')
+    assert read_values(tmp_path / "a.json") == {"gains.K_c": 1.5}
+    assert read_values(tmp_path / "b.json") == {"gains.K_c": 2.5}

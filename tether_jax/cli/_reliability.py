@@ -1,0 +1,178 @@
+"""`tether-jax reliability SPEC`: the probability of slack or of a tension below the floor,
+by FORM and importance sampling (`tether_jax.reliability`), and
+`tether-jax reliability-report` (docs/reliability.md from the analyses' result.json).
+
+Bad input (a spec with a grid dispersion, settings out of range, an unreadable gains
+file) is one line on stderr and exit code 2, before any compute.  Ctrl-C keeps the
+committed sampling chunks; the same command resumes (a finished FORM is reused).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from ..reliability import FormSettings, ReliabilitySettings, analyze
+from ..reports.reliability_doc import write_report
+from ..tuning import GradConfig, Objective
+from ._args import (
+    CLIError,
+    default_cpu_devices,
+    finite_float,
+    nonneg_int,
+    positive_float,
+    positive_int,
+    set_cpu_devices,
+)
+from ._sweep import spec_chunk
+
+
+def read_values(path) -> dict[str, float]:
+    """{field: value} from a JSON file: a flat table, or the "tuned" (or "best") table of
+    a `tune`/`tune-report` output.
+
+    Args:
+        path: the JSON file.
+
+    Returns:
+        The field values (SI).
+
+    Raises:
+        CLIError: unreadable, or not a table of numbers.
+    """
+    try:
+        d = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as e:
+        raise CLIError(f"--values {path}: cannot read JSON: {e}") from None
+    for key in ("tuned", "best"):
+        if isinstance(d, dict) and isinstance(d.get(key), dict):
+            d = d[key]
+            break
+    if not isinstance(d, dict) or not all(
+        isinstance(v, int | float) and not isinstance(v, bool) for v in d.values()
+    ):
+        raise CLIError(
+            f"--values {path}: expected a table {{field: number}} (or one under 'tuned')"
+        )
+    return {str(k): float(v) for k, v in d.items()}
+
+
+def cmd_reliability(args) -> int:
+    """Run (or resume) one analysis and print its probabilities.
+
+    Args:
+        args: the parsed arguments.
+
+    Returns:
+        0.
+    """
+    values = read_values(args.values) if args.values else None
+    chunk = args.chunk if args.chunk is not None else spec_chunk(args.spec)
+    if args.cpu_devices is not None:
+        set_cpu_devices(args.cpu_devices)
+    else:  # as `sweep`: one device per usable core, at most one per 4 rows of a chunk
+        set_cpu_devices(default_cpu_devices(chunk), default=True)
+    settings = ReliabilitySettings(
+        starts=args.starts,
+        start_radius=args.radius,
+        seed=args.seed,
+        form=FormSettings(max_iterations=args.iterations),
+        samples=args.samples,
+        monte_carlo=args.monte_carlo,
+        chunk=args.chunk,
+        objective=Objective(tension_floor=args.tension_floor),
+        config=GradConfig(rtol=args.rtol, atol=args.atol, slack_event=False),
+    )
+    label = args.label or Path(args.spec).stem
+    out = Path(args.out) if args.out else Path("out") / "reliability" / label
+    r = analyze(
+        args.spec, out, values=values, settings=settings, label=label, progress=args.progress
+    )
+    lines = [f"reliability {label}: results in {out / 'result.json'}"]
+    for d in r["form"]["design_points"]:
+        be = d["beta_exact"]
+        lines.append(
+            f"  design point (starts {d['starts']}, converged {d['converged']}): beta "
+            f"{d['beta']:.3f} (exact margin: {'n/a' if be is None else f'{be:.3f}'}), "
+            f"P_FORM {d['p_form']:.3g}"
+        )
+    for k in ("importance", "monte_carlo"):
+        if k in r:
+            e = r[k]["estimate"]
+            lines.append(
+                f"  {k.replace('_', ' ')}: P = {e['p']:.3g} [{e['low']:.3g}, {e['high']:.3g}] "
+                f"({e['failures']} failures in {e['samples']} samples)"
+            )
+    print("\n".join(lines), file=sys.stdout)
+    return 0
+
+
+def cmd_reliability_report(args) -> int:
+    """Write docs/reliability.md (or --out) from analyses' result.json files.
+
+    Args:
+        args: the parsed arguments.
+
+    Returns:
+        0.
+    """
+    path = write_report([Path(p) for p in args.results], Path(args.out), Path(args.figures))
+    print(f"wrote {path}")
+    return 0
+
+
+def add_commands(subparsers) -> None:
+    """Register `reliability` and `reliability-report`.
+
+    Args:
+        subparsers: the `add_subparsers()` object of the main parser.
+    """
+    p = subparsers.add_parser(
+        "reliability", help="P(slack or tension below the floor) by FORM and importance sampling"
+    )
+    p.add_argument("spec", help="sweep spec (TOML) whose random dispersions are the inputs")
+    p.add_argument(
+        "--values",
+        default=None,
+        help="JSON {field: value} set on the spec (e.g. a tune output's 'tuned')",
+    )
+    p.add_argument("--label", default=None, help="name of the analysis (default: the spec's)")
+    p.add_argument("--out", default=None, help="folder (default out/reliability/LABEL)")
+    p.add_argument("--starts", type=positive_int, default=4, help="FORM starts")
+    p.add_argument("--radius", type=positive_float, default=2.0, help="|u| of random starts")
+    p.add_argument("--seed", type=nonneg_int, default=0, help="seed of the start directions")
+    p.add_argument("--iterations", type=positive_int, default=12, help="FORM iterations")
+    p.add_argument("--samples", type=nonneg_int, default=1000, help="importance samples")
+    p.add_argument(
+        "--monte-carlo",
+        type=nonneg_int,
+        default=0,
+        dest="monte_carlo",
+        help="plain Monte Carlo samples for comparison",
+    )
+    p.add_argument("--chunk", type=positive_int, default=None, help="samples per batch")
+    p.add_argument(
+        "--tension-floor",
+        type=finite_float,
+        default=0.2,
+        dest="tension_floor",
+        help="tension floor [N]",
+    )
+    p.add_argument("--rtol", type=positive_float, default=1e-5, help="gradient solve rtol")
+    p.add_argument("--atol", type=positive_float, default=1e-7, help="gradient solve atol")
+    p.add_argument(
+        "--cpu-devices",
+        type=positive_int,
+        default=None,
+        dest="cpu_devices",
+        help="split the CPU into N JAX devices (default: up to 2 per usable core)",
+    )
+    p.add_argument("--no-progress", action="store_false", dest="progress")
+    p.set_defaults(func=cmd_reliability)
+
+    r = subparsers.add_parser("reliability-report", help="write docs/reliability.md")
+    r.add_argument("results", nargs="*", help="result.json files (none: re-render the page)")
+    r.add_argument("--out", default="docs/reliability.md")
+    r.add_argument("--figures", default="docs/figures/reliability")
+    r.set_defaults(func=cmd_reliability_report)

@@ -1,0 +1,386 @@
+"""One reliability analysis of a sweep spec: FORM design points (gradients through the
+solve), their exact margins along the ray, then importance sampling around them through
+the sweep machinery (chunks, Parquet store, resume), and plain Monte Carlo on request."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from ..io import write_bytes_atomic
+from ..sweep import ImportanceSampling, SweepSpec, load_spec, run_sweep, standard_normal_draws
+from ..sweep.report import load
+from ..tuning import GradConfig, Objective
+from ._form import FormSettings, distinct_points, form
+from ._margin import exact_margins, failure_indicator, margin_and_gradient
+from ._space import standard_space
+from ._stats import (
+    importance,
+    log_mixture_pdf,
+    log_std_normal_pdf,
+    monte_carlo,
+    monte_carlo_equivalent,
+    std_normal_sf,
+)
+
+RESULT_FORMAT = "tether_jax.reliability/1"
+
+# the ray u = t u* on which the exact margin is evaluated around a design point
+RAY_FACTORS = (0.0, 0.5, 0.8, 0.9, 0.95, 1.0, 1.05, 1.1, 1.2, 1.5, 2.0)
+
+
+@dataclasses.dataclass
+class ReliabilitySettings:
+    """What one analysis does (all counts >= 0; SI).
+
+    Attributes:
+        starts: FORM starts: the median u = 0 and starts - 1 points at |u| =
+            start_radius in directions drawn from `seed`.
+        start_radius: |u| of the random starts.
+        seed: the seed of the random start directions.
+        form: the `FormSettings`.
+        samples: importance samples (0: FORM only).
+        monte_carlo: plain Monte Carlo samples of the spec itself, for comparison (0: none).
+        chunk: samples per compiled batch of the sampling runs (None: the spec's).
+        objective: the `Objective` whose tension floor and soft-minimum scales define g.
+        config: the `GradConfig` of the differentiable solve.  Default: the tuning's
+            training tolerances (1e-5, 1e-7) without the slack event: the design point
+            lies where the minimum tension is the floor (0.2 N), far from slack, and a
+            FORM iterate beyond it that goes slack keeps g < 0 either way; the slack
+            event's Newton root find multiplies the compile time of the gradient (of
+            the quasi-static model especially: over 10 min measured).
+
+    Raises:
+        ValueError: a count out of range.
+    """
+
+    starts: int = 4
+    start_radius: float = 2.0
+    seed: int = 0
+    form: FormSettings = dataclasses.field(default_factory=FormSettings)
+    samples: int = 1000
+    monte_carlo: int = 0
+    chunk: int | None = None
+    objective: Objective = dataclasses.field(default_factory=Objective)
+    config: GradConfig = dataclasses.field(
+        default_factory=lambda: GradConfig(rtol=1e-5, atol=1e-7, slack_event=False)
+    )
+
+    def __post_init__(self):
+        for k in ("starts", "samples", "monte_carlo", "seed"):
+            v = getattr(self, k)
+            if not (isinstance(v, int) and v >= (1 if k == "starts" else 0)):
+                raise ValueError(
+                    f"{k} must be an integer >= {1 if k == 'starts' else 0}, got {v!r}"
+                )
+        if not (math.isfinite(self.start_radius) and self.start_radius > 0):
+            raise ValueError(f"start_radius must be > 0, got {self.start_radius!r}")
+
+    def to_dict(self) -> dict:
+        """JSON-ready (the objective's floor and scales, the config's tolerances)."""
+        o, c = self.objective, self.config
+        return {
+            "starts": self.starts,
+            "start_radius": self.start_radius,
+            "seed": self.seed,
+            "form": dataclasses.asdict(self.form),
+            "samples": self.samples,
+            "monte_carlo": self.monte_carlo,
+            "tension_floor_N": float(o.tension_floor),
+            "tension_temperature_N": float(o.tension_temperature),
+            "tension_window_rad": float(o.tension_window),
+            "grad_rtol": float(c.rtol),
+            "grad_atol": float(c.atol),
+            "clip_sharpness": c.clip_sharpness,
+            "slack_event": c.slack_event,
+        }
+
+
+def start_points(dim: int, settings: ReliabilitySettings) -> np.ndarray:
+    """The FORM starts: the origin, then random directions at `start_radius`.
+
+    Args:
+        dim: the number of random inputs.
+        settings: the `ReliabilitySettings`.
+
+    Returns:
+        (starts, dim) points.
+    """
+    rng = np.random.default_rng(np.random.SeedSequence([settings.seed, dim]))
+    d = rng.standard_normal((settings.starts - 1, dim))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return np.concatenate([np.zeros((1, dim)), settings.start_radius * d])
+
+
+def _ray_root(ray: dict, u_star: np.ndarray) -> dict:
+    """The first sign change of the exact margin along t u*, by linear interpolation."""
+    g = ray["margin"]
+    t = np.asarray(RAY_FACTORS)
+    out = {"t": t.tolist(), "margin": [None if not np.isfinite(v) else float(v) for v in g]}
+    for i in range(len(t) - 1):
+        if np.isfinite(g[i]) and np.isfinite(g[i + 1]) and g[i] > 0 >= g[i + 1]:
+            tr = t[i] + (t[i + 1] - t[i]) * g[i] / (g[i] - g[i + 1])
+            out["t_root"] = float(tr)
+            out["beta"] = float(tr * np.linalg.norm(u_star))
+            return out
+    out["t_root"] = None
+    out["beta"] = None
+    return out
+
+
+def _signed(beta: float, g0: float) -> float:
+    return beta if g0 > 0 else -beta
+
+
+def run_form(spec: SweepSpec, settings: ReliabilitySettings, *, progress: bool = True) -> dict:
+    """FORM from several starts (exact margins, soft-margin gradients:
+    `margin_and_gradient`), and the exact margin along each design point's ray.
+
+    Args:
+        spec: the sweep spec (its gains and other fixed values in `set`).
+        settings: the `ReliabilitySettings`.
+        progress: print one line per FORM iteration.
+
+    Returns:
+        A JSON-ready dict: the inputs, the margin at the median, every start's path and
+        end point, and the distinct design points (beta, P_FORM, direction cosines, the
+        point in SI, the exact margin along the ray and its root).
+    """
+    space = standard_space(spec)
+    fn = margin_and_gradient(space, settings.objective, settings.config)
+    starts = start_points(space.dim, settings)
+    t0 = time.perf_counter()
+
+    def report(it, pts):
+        if progress:
+            gs = ", ".join(f"{p.g:+.4f}" for p in pts)
+            bs = ", ".join(f"{p.beta:.3f}" for p in pts)
+            print(
+                f"  FORM iteration {it}: g = [{gs}] N, |u| = [{bs}] "
+                f"({time.perf_counter() - t0:.0f} s)",
+                flush=True,
+            )
+
+    soft_at_starts = []
+
+    def report_and_keep(it, pts):
+        if it == 1:
+            soft_at_starts.extend(fn.last_soft.tolist())
+        report(it, pts)
+
+    pts = form(fn, starts, settings.form, callback=report_and_keep)
+    form_seconds = time.perf_counter() - t0
+    g0 = pts[0].history[0]["g"]
+    groups = distinct_points(pts)
+    designs = []
+    for grp in groups:
+        p = pts[grp[0]]
+        beta = _signed(p.beta, g0)
+        ray_u = np.asarray(RAY_FACTORS)[:, None] * p.u[None]
+        ray = _ray_root(exact_margins(space, ray_u, float(settings.objective.tension_floor)), p.u)
+        exact_beta = None if ray["beta"] is None else _signed(ray["beta"], g0)
+        designs.append(
+            {
+                "starts": grp,
+                "converged": bool(p.converged),
+                "u": p.u.tolist(),
+                "g_N": p.g,
+                "beta": beta,
+                "p_form": std_normal_sf(beta),
+                "alpha": dict(zip(space.names, p.alpha.tolist(), strict=True)),
+                "point_SI": space.as_dict(np.asarray(space.values(p.u))),
+                "ray": ray,
+                "beta_exact": exact_beta,
+                "p_form_exact": None if exact_beta is None else std_normal_sf(exact_beta),
+            }
+        )
+    return {
+        "fields": list(space.names),
+        "median_SI": space.as_dict(np.asarray(space.values(np.zeros(space.dim)))),
+        "g_median_N": g0,
+        "g_soft_at_starts_N": [float(v) for v in soft_at_starts],
+        "starts": [
+            {
+                "start": p.start.tolist(),
+                "u": p.u.tolist(),
+                "g_N": p.g,
+                "beta": p.beta,
+                "converged": bool(p.converged),
+                "iterations": p.iterations,
+                "history": p.history,
+            }
+            for p in pts
+        ],
+        "design_points": designs,
+        "several_failure_regions": sum(d["converged"] for d in designs) > 1,
+        "gradient_evaluations": sum(p.iterations for p in pts),
+        "form_seconds": round(form_seconds, 1),
+    }
+
+
+def importance_spec(spec: SweepSpec, designs: list[dict], samples: int) -> SweepSpec:
+    """The spec whose draws come from the mixture centred at the design points.
+
+    Components: the converged design points (the exact ray root where found, else the
+    FORM point), weighted by their first-order probabilities.
+
+    Args:
+        spec: the sweep spec.
+        designs: `run_form`'s "design_points".
+        samples: the number of importance samples.
+
+    Returns:
+        The `SweepSpec` with `importance` set.
+
+    Raises:
+        ValueError: no converged design point.
+    """
+    names = [k for k in spec.dispersions]
+    use = [d for d in designs if d["converged"]]
+    if not use:
+        raise ValueError("no converged design point: nothing to centre the sampling on")
+    centers, weights = [], []
+    for d in use:
+        u = np.asarray(d["u"])
+        t = d["ray"]["t_root"]
+        u = u * (t if t is not None else 1.0)
+        centers.append({k: float(v) for k, v in zip(names, u, strict=True)})
+        beta = d["beta_exact"] if d["beta_exact"] is not None else d["beta"]
+        weights.append(max(std_normal_sf(beta), 1e-300))
+    return dataclasses.replace(
+        spec,
+        samples=samples,
+        importance=ImportanceSampling(centers=tuple(centers), weights=tuple(weights)),
+    )
+
+
+def estimate_from_store(spec: SweepSpec, store, floor: float) -> dict:
+    """The failure probability from a sweep store (importance or plain Monte Carlo).
+
+    Args:
+        spec: the spec the store was run with (its `importance` gives the density).
+        store: the store's folder.
+        floor: the tension floor [N].
+
+    Returns:
+        {"estimate": `Estimate.to_dict()`, "undetermined": count, "rows": n, "u": (n,
+        dim) list, "failed": list} (u and failed for the plots).
+    """
+    cols, _ = load(store)
+    order = np.argsort(cols["sample"])
+    cols = {k: v[order] for k, v in cols.items()}
+    failed, definite = failure_indicator(cols["status"], cols["min_tension_N"], floor)
+    _, u, _ = standard_normal_draws(spec, cols["sample"])
+    if spec.importance is None:
+        est = monte_carlo(failed[definite])
+    else:
+        imp = spec.importance
+        names = [k for k in spec.dispersions]
+        c = np.array([[ci.get(k, 0.0) for k in names] for ci in imp.centers])
+        lr = log_std_normal_pdf(u) - log_mixture_pdf(u, c, imp.weights)
+        est = importance(failed[definite], lr[definite])
+    e = est.to_dict()
+    e["monte_carlo_samples_for_same_cov"] = monte_carlo_equivalent(est.p, est.cov)
+    return {
+        "estimate": e,
+        "undetermined": int((~definite).sum()),
+        "rows": int(len(failed)),
+        "u": u.tolist(),
+        "failed": failed.tolist(),
+        "min_tension_N": [float(v) for v in cols["min_tension_N"]],
+    }
+
+
+def _with_values(spec: SweepSpec, values: Mapping[str, float] | None) -> SweepSpec:
+    if not values:
+        return spec
+    return dataclasses.replace(spec, set={**spec.set, **values})
+
+
+def analyze(
+    spec,
+    out,
+    *,
+    values: Mapping[str, float] | None = None,
+    settings: ReliabilitySettings | None = None,
+    label: str | None = None,
+    progress: bool = True,
+) -> dict:
+    """A whole analysis into the folder `out` (resumable).
+
+    FORM (`run_form`) unless out/form.json holds a finished one for the same inputs;
+    then the importance samples into the store out/importance (resumed where it
+    stopped), and plain Monte Carlo into out/monte_carlo when asked.  The result goes to
+    out/result.json.
+
+    Args:
+        spec: a `SweepSpec` or a TOML spec's path.
+        out: the output folder.
+        values: {field: value} set on top of the spec's `set` (e.g. tuned gains).
+        settings: the `ReliabilitySettings`.
+        label: a name for the report (default: the spec's scenario).
+        progress: progress lines and bars.
+
+    Returns:
+        The result dict (also written to out/result.json).
+
+    Raises:
+        SweepSpecError: an invalid spec, or one with a grid dispersion.
+        ValueError: invalid settings, or a margin that is not finite at a start.
+    """
+    spec = load_spec(spec) if isinstance(spec, str | Path) else spec
+    spec = _with_values(spec, values)
+    settings = settings or ReliabilitySettings()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    floor = float(settings.objective.tension_floor)
+    key = {
+        "spec": spec.identity(),
+        "settings": {**settings.to_dict(), "samples": None, "monte_carlo": None},
+    }
+    form_path = out / "form.json"
+    fr = None
+    if form_path.exists():
+        old = json.loads(form_path.read_text())
+        if old.get("key") == key:
+            fr = old["form"]
+            if progress:
+                print(f"FORM: reusing {form_path}", flush=True)
+    if fr is None:
+        if progress:
+            print(
+                f"FORM: {settings.starts} starts, {len(spec.dispersions)} random inputs", flush=True
+            )
+        fr = run_form(spec, settings, progress=progress)
+        write_bytes_atomic(form_path, json.dumps({"key": key, "form": fr}, indent=1).encode())
+    result = {
+        "format": RESULT_FORMAT,
+        "label": label or spec.scenario,
+        "scenario": spec.scenario,
+        "spec": spec.to_dict(),
+        "settings": settings.to_dict(),
+        "form": fr,
+    }
+    if settings.samples:
+        ispec = importance_spec(spec, fr["design_points"], settings.samples)
+        t = time.perf_counter()
+        run = run_sweep(ispec, out / "importance", chunk=settings.chunk, progress=progress)
+        r = estimate_from_store(ispec, out / "importance", floor)
+        r["spec"] = ispec.importance.to_dict()
+        r["seconds"] = round(time.perf_counter() - t, 1) if run.computed else None
+        result["importance"] = r
+    if settings.monte_carlo:
+        mspec = dataclasses.replace(spec, samples=settings.monte_carlo)
+        t = time.perf_counter()
+        run = run_sweep(mspec, out / "monte_carlo", chunk=settings.chunk, progress=progress)
+        r = estimate_from_store(mspec, out / "monte_carlo", floor)
+        r["seconds"] = round(time.perf_counter() - t, 1) if run.computed else None
+        result["monte_carlo"] = r
+    write_bytes_atomic(out / "result.json", json.dumps(result, indent=1).encode())
+    return result

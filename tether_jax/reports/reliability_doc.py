@@ -1,0 +1,339 @@
+"""docs/reliability.md, generated from reliability analyses (`tether-jax reliability-report`).
+
+Each analysis's out/.../result.json is condensed into
+docs/figures/reliability/<label>/summary.json (no per-sample lists) with two plots: the
+margin along the FORM search, and the design point against the importance samples.  The
+page is rendered from those summaries, so it can be regenerated without the runs.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..io import write_bytes_atomic
+from ..plots import figure_for_file
+
+
+def _fmt(v, spec=".3g") -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "n/a"
+    return f"{v:{spec}}"
+
+
+def condense(result: dict) -> dict:
+    """The summary of a result.json kept in the repository (no per-sample lists).
+
+    Args:
+        result: an analysis's result dict (`reliability.analyze`).
+
+    Returns:
+        The condensed dict.
+    """
+    out = {k: result[k] for k in ("format", "label", "scenario", "settings")}
+    out["set"] = result["spec"].get("set", {})
+    out["options"] = result["spec"].get("options", {})
+    out["dispersions"] = result["spec"]["dispersions"]
+    f = dict(result["form"])
+    out["form"] = f
+    for k in ("importance", "monte_carlo"):
+        if k in result:
+            r = result[k]
+            out[k] = {
+                "estimate": r["estimate"],
+                "undetermined": r["undetermined"],
+                "rows": r["rows"],
+                "seconds": r.get("seconds"),
+                "min_tension_N_quantiles": _quantiles(r["min_tension_N"]),
+            }
+            if "spec" in r:
+                out[k]["mixture"] = r["spec"]
+    return out
+
+
+def _quantiles(v) -> dict:
+    a = np.asarray(v, dtype=np.float64)
+    a = a[np.isfinite(a)]
+    if a.size == 0:
+        return {}
+    return {f"p{q:g}": float(np.percentile(a, q)) for q in (0, 1, 50, 99, 100)}
+
+
+def plot_search(result: dict, path: Path) -> Path:
+    """The margin and |u| at each accepted FORM point, per start.
+
+    Args:
+        result: an analysis's result dict.
+        path: the image file.
+
+    Returns:
+        `path`.
+    """
+    fig = figure_for_file(figsize=(8, 3.2), layout="constrained")
+    a, b = fig.subplots(1, 2)
+    for i, s in enumerate(result["form"]["starts"]):
+        h = s["history"]
+        a.plot([p["g"] for p in h], "o-", ms=3, label=f"start {i}")
+        b.plot([p["beta"] for p in h], "o-", ms=3)
+    a.axhline(0.0, color="k", lw=0.8)
+    a.set(xlabel="accepted FORM point", ylabel="exact margin g [N]", title="margin")
+    b.set(xlabel="accepted FORM point", ylabel="|u|", title="distance from the median")
+    a.legend(fontsize=7)
+    fig.suptitle(result["label"], fontsize=10)
+    fig.savefig(path, dpi=100)
+    return path
+
+
+def plot_cloud(result: dict, path: Path) -> Path | None:
+    """The importance samples on the two most important inputs, failures marked, with the
+    design points (standard-normal units).
+
+    Args:
+        result: an analysis's result dict (with "importance").
+        path: the image file.
+
+    Returns:
+        `path`, or None without importance samples or a design point.
+    """
+    imp = result.get("importance")
+    designs = result["form"]["design_points"]
+    if not imp or not designs:
+        return None
+    names = result["form"]["fields"]
+    alpha = np.array([designs[0]["alpha"][k] for k in names])
+    i, j = np.argsort(-np.abs(alpha))[:2]
+    u = np.asarray(imp["u"])
+    f = np.asarray(imp["failed"], dtype=bool)
+    fig = figure_for_file(figsize=(5, 4.2), layout="constrained")
+    ax = fig.subplots()
+    ax.scatter(u[~f, i], u[~f, j], s=5, c="tab:blue", alpha=0.5, label="safe")
+    ax.scatter(u[f, i], u[f, j], s=5, c="tab:red", alpha=0.7, label="failed")
+    mc = result.get("monte_carlo")
+    if mc:
+        um = np.asarray(mc["u"])
+        ax.scatter(um[:, i], um[:, j], s=3, c="0.6", alpha=0.4, label="plain Monte Carlo")
+    for d in designs:
+        ud = np.asarray(d["u"])
+        ax.plot(ud[i], ud[j], "k*", ms=12)
+    ax.plot(0, 0, "k+", ms=10)
+    ax.set(
+        xlabel=f"u[{names[i]}]",
+        ylabel=f"u[{names[j]}]",
+        title=f"{result['label']}: design point (*) and samples",
+    )
+    ax.legend(fontsize=7)
+    fig.savefig(path, dpi=100)
+    return path
+
+
+def _row(s: dict) -> list[str]:
+    f = s["form"]
+    d = f["design_points"][0] if f["design_points"] else {}
+    imp = s.get("importance", {}).get("estimate")
+    mc = s.get("monte_carlo", {}).get("estimate")
+
+    def p(e):
+        if not e:
+            return "not run"
+        return (
+            f"{_fmt(e['p'])} [{_fmt(e['low'])}, {_fmt(e['high'])}] ({e['failures']}/{e['samples']})"
+        )
+
+    return [
+        s["label"],
+        _fmt(f["g_median_N"], ".3f"),
+        _fmt(d.get("beta"), ".3f"),
+        _fmt(d.get("beta_exact"), ".3f"),
+        _fmt(d.get("p_form_exact") if d.get("p_form_exact") is not None else d.get("p_form")),
+        p(imp),
+        _fmt(imp["cov"], ".2f") if imp else "n/a",
+        p(mc),
+        str(f["gradient_evaluations"]),
+        _fmt(imp.get("monte_carlo_samples_for_same_cov"), ".3g") if imp else "n/a",
+    ]
+
+
+def _table(header, rows) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def _importance_rows(s: dict) -> list[list[str]]:
+    f = s["form"]
+    if not f["design_points"]:
+        return []
+    d = f["design_points"][0]
+    rows = []
+    for k in sorted(f["fields"], key=lambda k: -abs(d["alpha"][k])):
+        rows.append(
+            [
+                k,
+                _fmt(d["alpha"][k], "+.3f"),
+                _fmt(d["alpha"][k] ** 2, ".3f"),
+                _fmt(f["median_SI"][k], ".6g"),
+                _fmt(d["point_SI"][k], ".6g"),
+            ]
+        )
+    return rows
+
+
+_INTRO = """\
+# Rare failures: P(slack or tension below the floor)
+
+<!-- generated by `tether-jax reliability-report`
+     (tether_jax/reports/reliability_doc.py); do not edit -->
+
+Code: `tether_jax/reliability/` (standard-normal space, margin, FORM, estimators, the
+analysis), `tether_jax/cli/_reliability.py` (`tether-jax reliability`,
+`tether-jax reliability-report`), the importance table of a sweep spec
+(`tether_jax/sweep/_spec.py`, `ImportanceSampling`), tests in `tests/test_reliability.py`.
+
+```
+tether-jax reliability examples/sweeps/fig4-dispersions.toml --label fig4-paper --samples 1000
+tether-jax reliability examples/sweeps/fig4-dispersions.toml --label fig4-tuned \\
+    --values docs/figures/tuning/fig4/summary.json            # the tuned gains ("tuned")
+tether-jax reliability-report out/reliability/*/result.json   # this page
+```
+
+## Method
+
+**Failure and margin.** A retrieval fails when it goes slack or when either end
+tension drops below the floor T_floor = 0.2 N at any time. Its margin is
+g = min over the run of both end tensions - T_floor [N] (g = -T_floor after slack):
+g < 0 is a failure. Every probability below counts failures with this hard minimum,
+from the forward simulation the sweeps run (the paper's hard saturation, the spec's
+solver). The gradient needs a smooth g: the log-sum-exp soft minimum of the tuning's
+differentiable solve (`tuning.soft_min_tension`, tau = 0.02 N, W = 1e-3 rad, with the
+smooth saturation of sharpness 20; without the slack event, whose root find multiplies
+the gradient's compile time: the design point lies where the minimum tension is the
+floor, far from slack, and an iterate that goes slack keeps g < 0), which lies below
+the hard minimum by about tau ln(duration near the minimum / W), a few tau.
+
+**Inputs.** The random dispersions of the sweep spec, mapped one by one to independent
+standard-normal coordinates u by each law's exact transform x = F^-1(Phi(u)) (normal:
+mean + std u; lognormal: median e^{sigma u}; uniform and truncated normal through Phi,
+computed on the accurate side of the mean). The spec has no correlated inputs, so no
+Nataf step is needed. u = 0 is the median case.
+
+**FORM.** The design point u* = argmin |u| subject to g(u) = 0 by the improved
+Hasofer-Lind-Rackwitz-Fiessler iteration (Zhang and Der Kiureghian 1997: the HL-RF step
+with a merit-function line search), from the median and random starts at |u| = 2, all
+starts in one batch. Each iteration takes g from forward runs (the exact, hard margin)
+and its gradient from the soft margin by reverse mode through the diffrax solve
+(checkpointed adjoint, the implicit-function derivative of the acceleration solve): the
+iteration converges to the design point of the hard limit state, with the soft margin
+giving the direction only (the first table shows how far the soft margin sits below the
+hard one at the starts). beta = |u*| (negative when the median itself fails),
+P_FORM = Phi(-beta), and the direction cosines alpha = -grad g / |grad g| at u*:
+alpha_i^2 is input i's share of the failure. Starts whose u* point the same way
+(cos >= 0.98) are one design point; several distinct converged points mean several
+failure regions. As a check, the exact margin is evaluated along the ray t u*
+(t = 0 ... 2); "beta (exact margin)" is its root, by linear interpolation.
+
+**Importance sampling.** u is drawn from a mixture of unit normals centred at the design
+points (the exact-margin root where found; weights proportional to their P_FORM): a
+sweep spec with an `importance` table, run by the sweep machinery (chunks, Parquet
+store, resume, every core). Each failure is weighted by the likelihood ratio
+phi(u) / h(u), which makes the mean unbiased whatever the accuracy of FORM; the 95 %
+interval is the normal one of the weighted mean. With no failure at all, the upper end is
+a rule-of-three bound. "MC samples for the same CoV" is (1 - P) / (P CoV^2), what plain
+Monte Carlo would need for the same relative error.
+
+"""
+
+
+def render(summaries: list[dict], report: Path, figures: Path) -> str:
+    """The text of docs/reliability.md.
+
+    Args:
+        summaries: the condensed summaries (`condense`).
+        report: the Markdown file the text is for (image links are relative to it).
+        figures: the folder of the per-analysis summaries and plots.
+
+    Returns:
+        The Markdown text.
+    """
+    parts = [_INTRO, "## Results\n\n"]
+    header = (
+        "analysis",
+        "g(median) [N]",
+        "beta (FORM)",
+        "beta (exact margin)",
+        "P_FORM",
+        "P importance [95 %] (failures/samples)",
+        "CoV",
+        "P plain MC [95 %]",
+        "gradient evaluations",
+        "MC samples for the same CoV",
+    )
+    parts.append(_table(header, [_row(s) for s in summaries]))
+    parts.append("\n")
+    for s in summaries:
+        lab = s["label"]
+        f = s["form"]
+        parts.append(f"### {lab}\n\n")
+        sets = {k: v for k, v in s["set"].items() if k.startswith("gains.")}
+        gains = f"tuned gains ({len(sets)} gain fields set)" if sets else "the paper's gains"
+        parts.append(
+            f"Scenario {s['scenario']}, options {s['options'] or 'default'}; {gains}; "
+            f"{len(f['fields'])} random inputs; FORM {len(f['starts'])} starts, "
+            f"{f['gradient_evaluations']} gradient evaluations in {f['form_seconds']} s; "
+            f"{len(f['design_points'])} distinct end point(s), converged: "
+            f"{[d['converged'] for d in f['design_points']]}"
+            f"{' (several failure regions)' if f['several_failure_regions'] else ''}.\n\n"
+        )
+        for k in ("importance", "monte_carlo"):
+            if k in s:
+                r = s[k]
+                e = r["estimate"]
+                q = {k: round(v, 4) for k, v in r["min_tension_N_quantiles"].items()}
+                parts.append(
+                    f"- {k.replace('_', ' ')}: {e['samples']} samples ({r['undetermined']} "
+                    f"undetermined), {e['failures']} failures, P = {_fmt(e['p'])} "
+                    f"[{_fmt(e['low'])}, {_fmt(e['high'])}], effective samples "
+                    f"{_fmt(e['effective_samples'], '.1f')}, {_fmt(r['seconds'], '.0f')} s; "
+                    f"minimum tension quantiles [N] {json.dumps(q)}\n"
+                )
+        rows = _importance_rows(s)
+        if rows:
+            parts.append("\nThe design point (largest share first):\n\n")
+            parts.append(
+                _table(("input", "alpha", "alpha^2", "median (SI)", "design point (SI)"), rows)
+            )
+        for name in ("search.png", "cloud.png"):
+            p = figures / lab / name
+            if p.exists():
+                parts.append(f"\n![{lab} {name[:-4]}]({os.path.relpath(p, report.parent)})\n")
+        parts.append("\n")
+    return "".join(parts)
+
+
+def write_report(results: list[Path], report: Path, figures: Path) -> Path:
+    """Condense the results (if any) into `figures`, then render `report` from every
+    summary there.
+
+    Args:
+        results: result.json files (may be empty: re-render from the summaries).
+        report: the Markdown file.
+        figures: the folder of the per-analysis summaries and plots.
+
+    Returns:
+        `report`.
+    """
+    for path in results:
+        r = json.loads(Path(path).read_text())
+        d = figures / r["label"]
+        d.mkdir(parents=True, exist_ok=True)
+        plot_search(r, d / "search.png")
+        plot_cloud(r, d / "cloud.png")
+        write_bytes_atomic(d / "summary.json", json.dumps(condense(r), indent=1).encode())
+    summaries = [json.loads(p.read_text()) for p in sorted(figures.glob("*/summary.json"))]
+    text = render(summaries, report, figures)
+    report.parent.mkdir(parents=True, exist_ok=True)
+    write_bytes_atomic(report, text.encode())
+    return report
