@@ -1,0 +1,354 @@
+"""Checks of `tether_jax.model.assumed_modes` (any number of modes, equations by autodiff).
+
+* ModeCounts validation and the coordinate layout.
+* The quadrature rule integrates the energies to round-off (against twice the nodes).
+* The kinetic energy in tether-frame components (the module's form) equals the
+  orbital-frame form 1/2 int |r' + w x r|^2 built here from `positions` by jvp.
+* M(q) symmetric positive definite at random states, several (n, p).
+* n = p = 2: energies, M and q'' equal tests/reference_lagrangian.py's (same physics,
+  code written separately) to round-off.
+* n = p = 2 against the package's A1-A8 (fixed length): at e = 0 equal; at first order
+  in the elastic coordinates equal after adding the omissions documented in
+  tests/test_lagrangian.py (the remainder falls like amplitude^2, slope 2, while
+  without the omissions it falls like amplitude, slope 1).
+* Jacobi integral conserved over 10 orbits (diffrax, tight tolerances).
+* Linearization: the closed form (M, G, K) equals the Jacobian of the vector field;
+  natural frequencies converge with (n, p) to an independent bead model
+  (tests/reference_beads.py) at 100 km, 10 km and 250 m.
+* jax.vmap and jax.grad.
+"""
+
+from __future__ import annotations
+
+import math
+
+import diffrax
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import reference_beads as beads
+import reference_lagrangian as ref
+from test_lagrangian import PAPER, documented_omissions
+
+from tether_jax.model import assumed_modes as am
+from tether_jax.model import paper_params
+
+MC = am.ModeCounts
+
+
+def _groups(L):
+    nu, wc2 = am.groups(paper_params(), L)
+    return float(nu), float(wc2)
+
+
+LENGTHS = {"100km": 100e3, "10km": 10e3, "250m": 250.0}
+NU, WC2 = _groups(100e3)
+
+# jitted once per ModeCounts (a static argument)
+accelerations = jax.jit(am.accelerations, static_argnums=4)
+mass_matrix = jax.jit(am.mass_matrix, static_argnums=2)
+el_residual = jax.jit(am.euler_lagrange_residual, static_argnums=5)
+jacobi = jax.jit(am.jacobi_integral, static_argnums=4)
+
+
+def _state(rng, modes, scale=0.3):
+    """Random O(scale) state; |gamma| < 1 keeps the frame away from its singularity."""
+    q = rng.normal(size=modes.size) * scale
+    q[0] = rng.uniform(0.0, 2 * math.pi)
+    q[1] = rng.uniform(-1.0, 1.0)
+    qd = rng.normal(size=modes.size) * scale
+    return jnp.asarray(q), jnp.asarray(qd)
+
+
+# ---- layout and validation -------------------------------------------------------------
+
+
+@pytest.mark.parametrize("bad", [0, -1, 1.5, True, "2", None])
+def test_mode_counts_are_validated(bad):
+    with pytest.raises(ValueError, match="integer >= 1"):
+        MC(n=bad, p=2)
+    with pytest.raises(ValueError, match="integer >= 1"):
+        MC(n=2, p=bad)
+
+
+def test_layout():
+    m = MC(3, 2)
+    assert m.size == 10 and MC(np.int64(3), 2) == m and hash(m) == hash(MC(3, 2))
+    names = am.coordinate_names(m)
+    assert names == ("alpha", "gamma", "A1", "A2", "A3", "B1", "B2", "B3", "C1", "C2")
+    c = am.split(jnp.arange(10.0), m)
+    assert float(c.alpha) == 0 and float(c.gamma) == 1
+    np.testing.assert_array_equal(c.A, [2, 3, 4])
+    np.testing.assert_array_equal(c.B, [5, 6, 7])
+    np.testing.assert_array_equal(c.C, [8, 9])
+    with pytest.raises(ValueError, match="shape"):
+        am.split(jnp.zeros(8), m)
+
+
+# ---- quadrature and kinematics ---------------------------------------------------------
+
+
+@pytest.mark.parametrize("modes", [MC(1, 1), MC(2, 2), MC(5, 4), MC(8, 6)])
+def test_quadrature_rule_is_converged(modes):
+    """The rule's N nodes against 2 N: energies equal to a few ulp (elastic amplitudes
+    0.1, so that the quartic (U_xi^2 + W_xi^2)^2 part of eps^2 matters)."""
+    rng = np.random.default_rng(1)
+    N2 = 2 * modes.quadrature_nodes
+    for _ in range(3):
+        q, qd = _state(rng, modes, 0.1)
+        for f, args in (
+            (am.kinetic_energy, (q, qd, NU)),
+            (am.gravity_potential, (q, NU)),
+            (am.strain_energy, (q, WC2)),
+        ):
+            a, b = float(f(*args, modes)), float(f(*args, modes, N2))
+            assert abs(a - b) <= 1e-14 * abs(b), (f.__name__, a, b)
+
+
+def _kinetic_orbital_frame(q, qd, nu, modes):
+    """1/2 int |r' + x0 x r|^2 dm from the orbital-frame positions, by jvp."""
+    _, wq = am.quadrature(modes)
+    (r, r_s), (rd, rd_s) = jax.jvp(lambda x: am.positions(x, modes), (q,), (qd,))
+    w = jnp.array([1.0, 0.0, 0.0])
+    v = rd + jnp.cross(w[None, :], r)
+    v_s = rd_s + jnp.cross(w, r_s)
+    return 0.5 * nu * jnp.sum(jnp.asarray(wq) * jnp.sum(v * v, axis=1)) + 0.5 * v_s @ v_s
+
+
+def test_kinetic_energy_forms_agree():
+    modes = MC(3, 2)
+    rng = np.random.default_rng(2)
+    for _ in range(4):
+        q, qd = _state(rng, modes)
+        a = float(am.kinetic_energy(q, qd, NU, modes))
+        b = float(_kinetic_orbital_frame(q, qd, NU, modes))
+        assert abs(a - b) <= 1e-14 * abs(b)
+
+
+@pytest.mark.parametrize("modes", [MC(1, 1), MC(2, 2), MC(4, 3), MC(6, 5)])
+def test_mass_matrix_symmetric_positive_definite(modes):
+    rng = np.random.default_rng(3)
+    for _ in range(4):
+        q, _ = _state(rng, modes)
+        M = np.asarray(mass_matrix(q, NU, modes))
+        assert np.abs(M - M.T).max() <= 1e-15 * np.abs(M).max()
+        w = np.linalg.eigvalsh(M)
+        assert w.min() > 0, w
+        # it is the Hessian of T in q': T(q, q') = 1/2 q'.M q' + linear + T0
+        qd = jnp.asarray(rng.normal(size=modes.size))
+        t2 = am.kinetic_energy(q, qd, NU, modes) + am.kinetic_energy(q, -qd, NU, modes)
+        t2 = 0.5 * t2 - am.kinetic_energy(q, 0 * qd, NU, modes)
+        assert float(t2) == pytest.approx(0.5 * float(qd @ M @ qd), rel=1e-12)
+
+
+# ---- n = p = 2: the independent Lagrangian reference -----------------------------------
+
+
+def test_equals_reference_lagrangian_at_2_2():
+    """Same physics, separately written code: equal to round-off at random states."""
+    modes = MC(2, 2)
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        q, qd = _state(rng, modes)
+        for a, b in (
+            (am.kinetic_energy(q, qd, NU, modes), ref.kinetic_energy(q, qd, NU)),
+            (am.gravity_potential(q, NU, modes), ref.gravity_potential(q, NU)),
+            (am.strain_energy(q, WC2, modes), ref.strain_energy(q, WC2)),
+        ):
+            assert abs(float(a - b)) <= 1e-13 * max(1.0, abs(float(b)))
+        M, Mr = mass_matrix(q, NU, modes), ref.mass_matrix(q, NU)
+        np.testing.assert_allclose(M, Mr, rtol=0, atol=1e-14 * float(jnp.abs(Mr).max()))
+        a, b = accelerations(q, qd, NU, WC2, modes), ref.lagrangian_accelerations(q, qd, NU, WC2)
+        # q'' reaches 1e5 (elastic rows, omega_c^2 x strain / nu): relative round-off
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-13 * float(jnp.abs(b).max()))
+
+
+# ---- n = p = 2: the package's A1-A8, first order ---------------------------------------
+
+
+def _rigid(rng):
+    q, qd, qdd = np.zeros(8), np.zeros(8), np.zeros(8)
+    q[0] = rng.uniform(0.0, 2 * math.pi)
+    q[1] = rng.uniform(-1.0, 1.0)
+    qd[:2] = rng.normal(size=2) * 0.7
+    qdd[:2] = rng.normal(size=2)
+    return qdd, q, qd
+
+
+def _audit(nu, wc2, rng, amplitudes):
+    """max |A1-A8 residual + omissions - this model's residual| (paper row scaling) and
+    the same without the omissions, for elastic coordinates scaled by each amplitude."""
+    modes = MC(2, 2)
+    qdd0, q0, qd0 = _rigid(rng)
+    el = rng.normal(size=18)
+    S = ref.paper_row_scaling(nu)
+    with_om, without = [], []
+    for e in amplitudes:
+        qdd, q, qd = (jnp.asarray(x) for x in (qdd0.copy(), q0.copy(), qd0.copy()))
+        q, qd, qdd = (
+            q.at[2:].set(e * el[:6]),
+            qd.at[2:].set(e * el[6:12]),
+            qdd.at[2:].set(e * el[12:]),
+        )
+        mine = S @ el_residual(qdd, q, qd, nu, wc2, modes)
+        d = PAPER["corrected"](qdd, q, qd, nu, wc2) - mine
+        without.append(float(jnp.abs(d).max()))
+        with_om.append(float(jnp.abs(d + documented_omissions(qdd, q, qd, nu)).max()))
+    return np.array(with_om), np.array(without)
+
+
+@pytest.mark.parametrize("group", ["100km", "10km"])
+def test_first_order_agreement_with_a1_a8(group):
+    """A1-A8 = this model + O(e^2) once the documented first-order omissions are added.
+
+    The omitted classes (tests/test_lagrangian.py `documented_omissions`): tidal and
+    centrifugal coupling of the transverse amplitudes into pitch and roll (A1, A2), the
+    C x rigid-forcing terms (stretch times pitch/roll accelerations and gravity
+    gradient) in every row, the tidal/centrifugal stiffness of the transverse modes and
+    their centripetal/tidal cross coupling (A3-A6), and the load on the stretch plus
+    the transverse couplings of A7, A8.
+    """
+    nu, wc2 = _groups(LENGTHS[group])
+    rng = np.random.default_rng(5)
+    amps = np.array([1e-2, 5e-3, 2.5e-3, 1.25e-3])
+    for _ in range(3):
+        # at e = 0 the two agree exactly (rigid body and rigid forcing)
+        zero, _ = _audit(nu, wc2, np.random.default_rng(rng.integers(1 << 30)), [0.0])
+        assert zero[0] < 1e-12, zero
+        w, wo = _audit(nu, wc2, rng, amps)
+        slope_w = np.polyfit(np.log(amps), np.log(w), 1)[0]
+        slope_wo = np.polyfit(np.log(amps), np.log(wo), 1)[0]
+        assert 1.9 < slope_w < 2.1, (w, slope_w)
+        assert 0.9 < slope_wo < 1.1, (wo, slope_wo)
+        assert w[-1] < 1e-2 * wo[-1]
+
+
+# ---- conservation ----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("modes, tol", [(MC(2, 2), 1e-10), (MC(4, 1), 1e-12)])
+def test_jacobi_integral_conserved(modes, tol):
+    """Free, undamped, fixed length, 100 km groups: 10 orbits (theta = 20 pi), Dopri8,
+    rtol = atol = tol.  Perturbation about the exact equilibrium: 0.1 rad in pitch
+    and roll, 1e-3 in A, B, 1e-5 in C (the static C1 is 4e-3), rates alike.  Drift of
+    the Jacobi integral relative to the perturbation energy h(0) - h(eq): < 1e-9
+    (measured 5.5e-13 at (2, 2); at (4, 1) the drift falls with tol, 1.5e-9 over two
+    orbits at 1e-10, so it is integration error; (3, 3) gave 4e-11 at 1e-10 but needs
+    35,000 steps, too slow for the suite)."""
+    qe = am.equilibrium(NU, WC2, modes)
+    rng = np.random.default_rng(6)
+    n = modes.n
+    scale = np.concatenate([[0.1, 0.1], np.full(2 * n, 1e-3), np.full(modes.p, 1e-5)])
+    q0 = qe + jnp.asarray(scale * rng.normal(size=modes.size))
+    qd0 = jnp.asarray(scale * rng.normal(size=modes.size))
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(am.vector_field),
+        diffrax.Dopri8(),
+        t0=0.0,
+        t1=20 * math.pi,
+        dt0=1e-3,
+        y0=jnp.concatenate([q0, qd0]),
+        args=(NU, WC2, modes),
+        saveat=diffrax.SaveAt(ts=jnp.linspace(0.0, 20 * math.pi, 41)),
+        stepsize_controller=diffrax.PIDController(rtol=tol, atol=tol),
+        max_steps=200_000,
+    )
+    s = modes.size
+    h = jax.vmap(lambda y: jacobi(y[:s], y[s:], NU, WC2, modes))(sol.ys)
+    h_eq = float(jacobi(qe, jnp.zeros(s), NU, WC2, modes))
+    de = float(h[0]) - h_eq
+    assert de > 0  # a stable equilibrium: h is a minimum there
+    drift = float(jnp.abs(h - h[0]).max()) / de
+    print(f"{modes}: Jacobi drift {drift:.2e} of the perturbation energy {de:.3e}")
+    assert drift < 1e-9
+    # the motion left the equilibrium region: the pitch and roll amplitudes stay O(0.1)
+    assert float(jnp.abs(sol.ys[:, 0] - math.pi).max()) > 0.05
+
+
+# ---- linearization and natural frequencies ----------------------------------------------
+
+
+def test_linearization_equals_jacobian_of_vector_field():
+    """The closed form (M, G, K) against central differences of the vector field
+    (step 1e-6: truncation ~ 1e-12, round-off ~ 1e-10 of max |A|)."""
+    modes = MC(2, 2)
+    lin = am.linearize(NU, WC2, modes)
+    y = jnp.concatenate([lin.q_eq, jnp.zeros(modes.size)])
+    f = jax.jit(lambda x: am.vector_field(0.0, x, (NU, WC2, modes)))
+    h = 1e-6
+    cols = [(f(y.at[k].add(h)) - f(y.at[k].add(-h))) / (2 * h) for k in range(2 * modes.size)]
+    A = jnp.stack(cols, axis=1)
+    np.testing.assert_allclose(lin.A, A, rtol=0, atol=1e-8 * float(jnp.abs(A).max()))
+    np.testing.assert_allclose(lin.G, -lin.G.T, atol=0)
+    np.testing.assert_allclose(lin.K, lin.K.T, rtol=0, atol=1e-12 * float(jnp.abs(lin.K).max()))
+    # it is an equilibrium: zero static force, and q'' = 0 there
+    force = jax.grad(am.effective_potential)(lin.q_eq, NU, WC2, modes)
+    assert float(jnp.abs(force).max()) < 1e-13
+    assert float(jnp.abs(f(y)).max()) < 1e-9
+
+
+def _frequencies(f):
+    """pitch, roll, 3 out-of-plane, 3 in-plane transverse, 2 longitudinal."""
+    return np.array(
+        [f["pitch"], f["roll"], *f["out_of_plane"][:3], *f["in_plane"][:3], *f["longitudinal"][:2]]
+    )
+
+
+def _bead_frequencies(nu, wc2):
+    """Bead chain, N = 40 and 80, Richardson-extrapolated (error O(1/N^2))."""
+    f1 = _frequencies(beads.natural_frequencies(nu, wc2, 40))
+    f2 = _frequencies(beads.natural_frequencies(nu, wc2, 80))
+    return f2 + (f2 - f1) / 3.0
+
+
+@pytest.mark.parametrize("length", LENGTHS)
+def test_natural_frequencies_converge_to_beads(length):
+    """(n, p) = (3, 2) and (5, 4) against the bead chain; measured (5, 4) errors
+    < 1e-5 at 100 km (transverse) and < 1e-6 at 10 km and 250 m, (3, 2) errors up to
+    1.2e-3 (third transverse, 100 km) and 3-4 % (second longitudinal, p = 2)."""
+    nu, wc2 = _groups(LENGTHS[length])
+    b = _bead_frequencies(nu, wc2)
+    coarse = _frequencies(am.natural_frequencies(nu, wc2, MC(3, 2)))
+    fine = _frequencies(am.natural_frequencies(nu, wc2, MC(5, 4)))
+    e_coarse, e_fine = np.abs(coarse / b - 1), np.abs(fine / b - 1)
+    print(length, "beads", b, "\n(3,2)", e_coarse, "\n(5,4)", e_fine)
+    assert np.all(e_fine < 1e-2)  # the issue's bound
+    assert np.all(e_fine < 1e-4)  # what it reaches
+    # converges with (n, p), up to the bead reference's own error (~ 4e-7 at 250 m)
+    assert np.all(e_fine <= e_coarse + 1e-6)
+    assert e_coarse[-1] > 1e-2  # p = 2 misses the second longitudinal mode by > 1 %
+    # rigid-body limits: roll 2, pitch sqrt(3) (lowered by the stretch-pitch coupling)
+    assert fine[1] == pytest.approx(2.0, abs=1e-12)
+    assert 0.99 * math.sqrt(3) < fine[0] < math.sqrt(3)
+
+
+# ---- transformations -------------------------------------------------------------------
+
+
+def test_vmap():
+    modes = MC(3, 2)
+    rng = np.random.default_rng(7)
+    qs, qds = zip(*(_state(rng, modes) for _ in range(3)), strict=True)
+    Q, QD = jnp.stack(qs), jnp.stack(qds)
+    batched = jax.vmap(lambda q, qd: accelerations(q, qd, NU, WC2, modes))(Q, QD)
+    for k in range(3):
+        np.testing.assert_allclose(
+            batched[k], accelerations(Q[k], QD[k], NU, WC2, modes), rtol=1e-13
+        )
+
+
+def test_grad():
+    """d/dnu of the pitch acceleration at a fixed state, against central differences."""
+    modes = MC(2, 1)
+    q, qd = _state(np.random.default_rng(8), modes, 0.05)
+
+    @jax.jit
+    def f(nu):
+        return am.accelerations(q, qd, nu, WC2, modes)[0]
+
+    g = float(jax.jit(jax.grad(f))(NU))
+    h = 1e-5
+    fd = (float(f(NU + h)) - float(f(NU - h))) / (2 * h)
+    assert g == pytest.approx(fd, rel=1e-6)
+    assert abs(g) > 1e-3
