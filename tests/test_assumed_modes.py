@@ -215,12 +215,12 @@ def test_first_order_agreement_with_a1_a8(group):
     for _ in range(3):
         # at e = 0 the two agree exactly (rigid body and rigid forcing)
         zero, _ = _audit(nu, wc2, np.random.default_rng(rng.integers(1 << 30)), [0.0])
-        assert zero[0] < 1e-12, zero
+        assert zero[0] < 1e-13, zero
         w, wo = _audit(nu, wc2, rng, amps)
         slope_w = np.polyfit(np.log(amps), np.log(w), 1)[0]
         slope_wo = np.polyfit(np.log(amps), np.log(wo), 1)[0]
-        assert 1.9 < slope_w < 2.1, (w, slope_w)
-        assert 0.9 < slope_wo < 1.1, (wo, slope_wo)
+        assert 1.99 < slope_w < 2.01, (w, slope_w)
+        assert 0.98 < slope_wo < 1.02, (wo, slope_wo)
         assert w[-1] < 1e-2 * wo[-1]
 
 
