@@ -31,8 +31,8 @@ import reference_beads as beads
 import reference_lagrangian as ref
 from test_lagrangian import PAPER, documented_omissions
 
+from tether_jax.model import ModelOptions, NDGroups, paper_params, residual
 from tether_jax.model import assumed_modes as am
-from tether_jax.model import paper_params
 
 MC = am.ModeCounts
 
@@ -352,3 +352,138 @@ def test_grad():
     fd = (float(f(NU + h)) - float(f(NU - h))) / (2 * h)
     assert g == pytest.approx(fd, rel=1e-6)
     assert abs(g) > 1e-3
+
+
+# ---- variable length (reel-in) ---------------------------------------------------------
+
+reel_residual = jax.jit(am.reel_in_residual, static_argnums=7)
+reel_accelerations = jax.jit(am.reel_in_accelerations, static_argnums=6)
+
+
+def test_reel_in_residual_is_euler_lagrange_at_fixed_length():
+    """The Galerkin projection of Newton's law equals Euler-Lagrange at eta' = 0."""
+    modes = MC(3, 2)
+    rng = np.random.default_rng(9)
+    for _ in range(3):
+        q, qd = _state(rng, modes)
+        qdd = jnp.asarray(rng.normal(size=modes.size))
+        a = reel_residual(qdd, q, qd, 0.0, 0.0, NU, WC2, modes)
+        b = el_residual(qdd, q, qd, NU, WC2, modes)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-14 * float(jnp.abs(b).max()))
+    # and the accelerations solve it, at fixed and at variable length
+    for ep, epp in ((0.0, 0.0), (-0.2, 0.05)):
+        x = reel_accelerations(q, qd, ep, epp, NU, WC2, modes)
+        r = reel_residual(x, q, qd, ep, epp, NU, WC2, modes)
+        scale = float(jnp.abs(reel_residual(0 * x, q, qd, ep, epp, NU, WC2, modes)).max())
+        assert float(jnp.abs(r).max()) < 1e-13 * scale
+    np.testing.assert_allclose(
+        reel_accelerations(q, qd, 0.0, 0.0, NU, WC2, modes),
+        accelerations(q, qd, NU, WC2, modes),
+        rtol=0,
+        atol=1e-13 * float(jnp.abs(x).max()),
+    )
+
+
+def _paper_reel(qdd, eta_pp, q, qd, eta_p, nu, wc2):
+    f = jnp.asarray
+    nd = NDGroups(nu=f(nu), omega_c2=f(wc2), Omega2=f(wc2 / nu), F=f(0.0), G=f(1.0))
+    return residual(qdd, eta_pp, q, qd, eta_p, nd, jnp.zeros(8), ModelOptions())
+
+
+def _reel_omissions(q, qd, eta_p, eta_pp, nu):
+    """(exact - A1-A8) at first order in e, the terms in eta' and eta'' (paper rows).
+
+    Derived here (the first-order Jacobian of the difference identifies them; the
+    coefficients are the integrals below) and, where noted, listed in the notes:
+
+    * A1, A2: the subsatellite's 2 eta' C (notes sec. 1, A1 (ii) and A2 item 4: the
+      printed (C' + eta' C) should be (C' + 2 eta' C)).
+    * A3-A6: the convective part of the Coriolis forcing by the stretch (notes sec. 1,
+      A3: printed -2k gamma'[C1' + (1 - 6/pi^2)(C2' - 2 eta' C2)] against the
+      first-principles -2k gamma'[C1' + 2 eta' C1 + (1 - 6/pi^2) C2' + eta' C2]), and
+      its analogues: eta' x_m with x_1 = 2 C1 + (3 - 12/pi^2) C2, x_2 = 3 C2.
+    * A7, A8: the same terms, transposed (the C_l-rows get 2 k nu eta' times the
+      coefficient of C_l in x_m, on (1 + alpha') c gamma B_m - gamma' A_m), and the
+      tether's stretch carried by the reel:
+      nu int psi_l [eta'' (V + (1 - xi) V_xi) + eta'^2 (V + (1 - xi) V_xi
+      + (1 - xi)^2 V_xi_xi)] dxi (the paper keeps only the subsatellite's C (eta'' +
+      eta'^2) of it).
+    """
+    k = math.sqrt(2.0) / math.pi
+    a1, a2, b1, b2, c1, c2 = (q[i] for i in range(2, 8))
+    cg = jnp.cos(q[1])
+    ap, dga = 1.0 + qd[0], qd[1]
+    cs = c1 + c2
+    r3 = 3.0 - 12.0 / math.pi**2
+    x1 = eta_p * (2.0 * c1 + r3 * c2)  # mode 1
+    x2 = 3.0 * eta_p * c2  # mode 2
+    w1 = ap * cg * b1 - dga * a1
+    w2 = ap * cg * b2 - dga * a2
+    e2 = eta_p**2
+    row_c1 = nu * (
+        0.5 * (eta_pp + e2) * c1
+        + (7.0 / 20.0 * eta_pp + 11.0 / 20.0 * e2) * c2
+        + 4.0 * k * eta_p * w1
+    )
+    row_c2 = nu * (
+        0.25 * (eta_pp + e2) * c1
+        + (3.0 / 14.0 * eta_pp + 19.0 / 70.0 * e2) * c2
+        + 2.0 * k * r3 * eta_p * w1
+        - 3.0 * k * eta_p * w2
+    )
+    return jnp.stack(
+        [
+            2.0 * eta_p * ap * cg**2 * cs,
+            2.0 * eta_p * dga * cs,
+            -2.0 * k * dga * x1,
+            k * dga * x2,
+            2.0 * k * ap * cg * x1,
+            -k * ap * cg * x2,
+            row_c1,
+            (row_c1 - row_c2) / nu,
+        ]
+    )
+
+
+@pytest.mark.parametrize("group", ["100km", "10km"])
+def test_reel_in_terms_of_a1_a8(group):
+    """n = p = 2 with eta' and eta'' against A1-A8 (circular orbit, no forces).
+
+    * e = 0 (any rigid state, eta' in [-0.3, 0.3], eta'' in [-0.2, 0.2]): equal to
+      round-off, the rigid reel-in terms (2 eta'(1 + nu/2)/(1 + nu/3), the Lambda and
+      eta'' loads, A8's 1/4) included.
+    * first order in e: equal once the fixed-length omissions (`documented_omissions`)
+      and the reel-in omissions (`_reel_omissions`) are added, i.e. every transport
+      coefficient the paper keeps (3 eta', 8/3 eta', the eta'^2 and eta'' coefficients
+      of A3-A6, 6 eta' - F, 4 k nu (Lambda A1 + eta' A1'), (2 + nu) eta' C1',
+      (2 + 7 nu/10) eta' C2', ...) is reproduced, and what it drops is listed.
+    * remainder O(e^2): slope 2 in the amplitude.
+    """
+    nu, wc2 = _groups(LENGTHS[group])
+    S = ref.paper_row_scaling(nu)
+    modes = MC(2, 2)
+
+    def diff(e, qdd0, q0, qd0, ep, epp):
+        q, qd, qdd = q0.at[2:].set(e[:6]), qd0.at[2:].set(e[6:12]), qdd0.at[2:].set(e[12:])
+        d = _paper_reel(qdd, epp, q, qd, ep, nu, wc2)
+        d = d - S @ am.reel_in_residual(qdd, q, qd, ep, epp, nu, wc2, modes)
+        return d + documented_omissions(qdd, q, qd, nu) + _reel_omissions(q, qd, ep, epp, nu)
+
+    f = jax.jit(diff)
+    jac = jax.jit(jax.jacfwd(diff))
+    rng = np.random.default_rng(10)
+    amps = np.array([1e-2, 5e-3, 2.5e-3, 1.25e-3])
+    for _ in range(4):
+        qdd0, q0, qd0 = (jnp.asarray(x) for x in _rigid(rng))
+        ep, epp = rng.uniform(-0.3, 0.3), rng.uniform(-0.2, 0.2)
+        d0 = f(jnp.zeros(18), qdd0, q0, qd0, ep, epp)
+        assert float(jnp.abs(d0).max()) < 1e-13, d0
+        J = np.asarray(jac(jnp.zeros(18), qdd0, q0, qd0, ep, epp))
+        # rows A7, A8 carry the elastic C-stiffness (omega_c^2, and Omega^2 in A8):
+        # their round-off scales with it
+        np.testing.assert_allclose(J[:6], 0.0, atol=1e-12)
+        np.testing.assert_allclose(J[6:], 0.0, atol=1e-12 * wc2 / nu)
+        el = jnp.asarray(rng.normal(size=18))
+        err = [float(jnp.abs(f(a * el, qdd0, q0, qd0, ep, epp)).max()) for a in amps]
+        slope = np.polyfit(np.log(amps), np.log(err), 1)[0]
+        assert 1.99 < slope < 2.01, (err, slope)

@@ -12,9 +12,28 @@ V(q) are written from the kinematics, and the equations of motion are Euler-Lagr
 evaluated by `jax.grad` / `jax.jvp` / `jax.hessian`.  It is an alternative model for
 analysis and checks; the package's default stays A1-A8.
 
-Scope (what is done): fixed unstretched length (eta' = eta'' = 0), circular shuttle
-orbit (F = 0, G = 1), no drag, no thrust, no material damping.  Variable length (reel-in,
-the eta' and eta'' terms of A1-A8) is NOT implemented here yet.
+Scope: circular shuttle orbit (F = 0, G = 1), no drag, no thrust, no material
+damping.  Fixed length: Euler-Lagrange from T and V (`accelerations`).  Variable
+length (reel-in, prescribed eta' and eta''): `reel_in_residual` /
+`reel_in_accelerations`, the Galerkin projection of Newton's law with the material
+acceleration, since Lagrange's equations do not hold for the open system (material
+leaves through the shuttle end).  How the reel is modelled:
+
+    The paper (section "Description of the System and Its Dynamics", Eqs. 1-2) expands
+    the displacements in functions of y / L(t) on the current length, phi_i(y, t),
+    psi_i(y, t), and refers to its Ref. 6 (extended Hamilton's principle) for the
+    derivation; it does not say how the material moves.  As in the project's notes
+    (seed-notes.md sec. 0, "Reel at the shuttle"), the tether is reeled in at the
+    shuttle end: every material point moves along the tether with dy/dt = dL/dt, so
+    xi' = eta' (1 - xi), and the subsatellite (xi = 1) is a fixed material point.  The
+    eta', eta'' terms of A1-A8 follow from the material derivative of
+    r = L [U i + (xi + V) j + W k]: L' = eta' L and L'' = (eta'' + eta'^2) L
+    (dividing by the current m_s L^2 thetadot^2, so nu and omega_c^2 are the current
+    values), and xi'' = (eta'' - eta'^2)(1 - xi).  At n = p = 2 this reproduces every
+    reel-in coefficient of A1-A8 (3 eta', 8/3 eta', the eta'^2 and eta'' coefficients
+    of A3-A6, 6 eta' - F, (2 + nu) eta' C1', A8's 1/4, ...) at first order in the
+    elastic coordinates, up to terms the paper drops (tests/test_assumed_modes.py,
+    `test_reel_in_terms_of_a1_a8`, lists them).
 
 Units (the same as tests/reference_lagrangian.py): m_s = 1, L = 1, thetadot = 1, so
 time derivatives (primes) are d/dtheta, frequencies are per radian of theta (units of
@@ -467,6 +486,114 @@ def accelerations(q, qd, nu, omega_c2, modes: ModeCounts):
     M = mass_matrix(q, nu, modes)
     bias = euler_lagrange_residual(jnp.zeros_like(q), q, qd, nu, omega_c2, modes)
     return jnp.linalg.solve(M, -bias)
+
+
+def _point(q, xi, modes: ModeCounts):
+    """Orbital-frame position (per unit L) of the tether point at the scalar xi."""
+    c = split(q, modes)
+    phi, _, psi, _ = shape_functions(modes, jnp.reshape(xi, (1,)))
+    i, j, k = frame(c.alpha, c.gamma)
+    return (phi @ c.A)[0] * i + (xi + (psi @ c.C)[0]) * j + (phi @ c.B)[0] * k
+
+
+def _inertial_minus_gravity(P, Pd, Pdd, eta_p, eta_pp):
+    """a - f per unit mass (units L thetadot^2) of a point at r = L P(theta).
+
+    With P' = Pd and P'' = Pdd its total derivatives along the point's path:
+    r'/L = eta' P + Pd, r''/L = (eta'' + eta'^2) P + 2 eta' Pd + Pdd; in the orbital
+    frame (rate 1 about x0) a = r'' + 2 x0 x r' + x0 x (x0 x r), and the tidal force
+    per unit mass is f = 3 (r.y0) y0 - r.
+    """
+    x0 = jnp.asarray([1.0, 0.0, 0.0])
+    vel = eta_p * P + Pd
+    acc = (eta_pp + eta_p**2) * P + 2.0 * eta_p * Pd + Pdd
+    a = acc + 2.0 * jnp.cross(x0, vel) + jnp.cross(x0, jnp.cross(x0, P))
+    f = 3.0 * P[1] * jnp.asarray([0.0, 1.0, 0.0]) - P
+    return a - f
+
+
+def reel_in_residual(qdd, q, qd, eta_p, eta_pp, nu, omega_c2, modes: ModeCounts):
+    """Equations of motion at variable unstretched length (reel-in at the shuttle).
+
+    Treatment (module docstring; Eqs. 1-2 of the paper, the reel as in the notes'
+    sec. 0): the mode shapes are functions of the spatial coordinate xi = y / L(theta)
+    on the current length, r = L [U i + (xi + V) j + W k]; the tether is reeled in at
+    the shuttle end, where material leaves the system, and every material point moves
+    along the tether with dy/dt = dL/dt, i.e. xi' = eta' (1 - xi), eta = ln(L / L_i).
+    The subsatellite (xi = 1) is a fixed material point.  Lagrange's equations do not
+    apply to this open (variable-mass) system; the equations are the Galerkin
+    projection of Newton's law on the virtual displacements at fixed xi,
+
+        sum int dr/dq_j . (a - f) dm + dV_el/dq_j = 0,
+
+    with a the material acceleration (`jax.jvp` along (q, xi) with the tangents
+    (q', eta'(1 - xi)) and (q'', (eta'' - eta'^2)(1 - xi))), f the tidal force, and
+    V_el the strain energy, divided by m_s L^2 thetadot^2 at the current L (so nu and
+    omega_c^2 are the current values, as in A1-A8).  At eta' = eta'' = 0 it is the
+    Euler-Lagrange residual (`euler_lagrange_residual`), to rounding.
+
+    Scope: circular orbit (F = 0, G = 1), no external forces.
+
+    Args:
+        qdd: q'' (modes.size,).
+        q: coordinates.
+        qd: rates.
+        eta_p: eta' = L' / L.
+        eta_pp: eta''.
+        nu: mass ratio at the current length.
+        omega_c2: omega_c^2 at the current length.
+        modes: the mode counts.
+
+    Returns:
+        (size,) residual in units of m_s L^2 thetadot^2 (unscaled rows).
+    """
+    xi, wq = quadrature(modes)
+    xi, wq = jnp.asarray(xi), jnp.asarray(wq)
+
+    def P(x, s):
+        return _point(x, s, modes)
+
+    def node(s):
+        sp = eta_p * (1.0 - s)
+        spp = (eta_pp - eta_p**2) * (1.0 - s)
+        p0, pd = jax.jvp(P, (q, s), (qd, sp))
+        pdd = jax.jvp(lambda x, t: jax.jvp(P, (x, t), (qd, sp))[1], (q, s), (qd, sp))[1]
+        pdd = pdd + jax.jvp(P, (q, s), (qdd, spp))[1]
+        J = jax.jacfwd(P)(q, s)  # (3, size): virtual displacements at fixed xi
+        return J.T @ _inertial_minus_gravity(p0, pd, pdd, eta_p, eta_pp)
+
+    tether = nu * jnp.sum(wq[:, None] * jax.vmap(node)(xi), axis=0)
+
+    def P_s(x):
+        return (1.0 + jnp.sum(split(x, modes).C)) * frame(x[0], x[1])[1]
+
+    ps, psd = jax.jvp(P_s, (q,), (qd,))
+    psdd = jax.jvp(lambda x: jax.jvp(P_s, (x,), (qd,))[1], (q,), (qd,))[1]
+    psdd = psdd + jax.jvp(P_s, (q,), (qdd,))[1]
+    sub = jax.jacfwd(P_s)(q).T @ _inertial_minus_gravity(ps, psd, psdd, eta_p, eta_pp)
+    return tether + sub + jax.grad(strain_energy)(q, omega_c2, modes)
+
+
+def reel_in_accelerations(q, qd, eta_p, eta_pp, nu, omega_c2, modes: ModeCounts):
+    """q'' at variable length for prescribed eta', eta'' (`reel_in_residual` = 0).
+
+    The residual is affine in q'' with the fixed-length mass matrix M(q).
+
+    Args:
+        q: coordinates (modes.size,).
+        qd: rates.
+        eta_p: eta'.
+        eta_pp: eta''.
+        nu: mass ratio at the current length.
+        omega_c2: omega_c^2 at the current length.
+        modes: the mode counts.
+
+    Returns:
+        q'' (modes.size,).
+    """
+    zero = jnp.zeros_like(q)
+    r0 = reel_in_residual(zero, q, qd, eta_p, eta_pp, nu, omega_c2, modes)
+    return jnp.linalg.solve(mass_matrix(q, nu, modes), -r0)
 
 
 def vector_field(theta, y, args):
