@@ -318,7 +318,7 @@ def test_natural_frequencies_converge_to_beads(length):
     # converges with (n, p), up to the bead reference's own error (~ 4e-7 at 250 m)
     assert np.all(e_fine <= e_coarse + 1e-6)
     assert e_coarse[-1] > 1e-2  # p = 2 misses the second longitudinal mode by > 1 %
-    # rigid-body limits: roll 2, pitch sqrt(3) (lowered by the stretch-pitch coupling)
+    # rigid-body limits: roll 2, pitch sqrt(3), lowered by ~2/omega_c^2 (elastic stretch)
     assert fine[1] == pytest.approx(2.0, abs=1e-12)
     assert 0.99 * math.sqrt(3) < fine[0] < math.sqrt(3)
 

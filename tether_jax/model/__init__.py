@@ -4,7 +4,9 @@ the two longitudinal models, and the paper's scenarios.  Pure functions and
 
 Public modules: `scenarios` (the presets), `schedules` (length laws), `measurements`
 (Eqs. 19-20), `linear` (linearization, natural frequencies, Eqs. 11-14).  Everything
-else is imported from here.
+else is imported from here.  `assumed_modes` (any number of modes, equations of motion
+by autodiff; an analysis model, not used by `simulate`) is imported by its full name,
+`tether_jax.model.assumed_modes`.
 """
 
 from . import linear, measurements, scenarios, schedules
