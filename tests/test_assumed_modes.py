@@ -321,6 +321,9 @@ def test_natural_frequencies_converge_to_beads(length):
     # rigid-body limits: roll 2, pitch sqrt(3), lowered by ~2/omega_c^2 (elastic stretch)
     assert fine[1] == pytest.approx(2.0, abs=1e-12)
     assert 0.99 * math.sqrt(3) < fine[0] < math.sqrt(3)
+    # the SI form: the same in rad/s
+    si = am.natural_frequencies_si(paper_params(), LENGTHS[length], MC(5, 4))
+    np.testing.assert_allclose(_frequencies(si), fine * paper_params().orbit_rate, rtol=1e-14)
 
 
 # ---- transformations -------------------------------------------------------------------

@@ -796,3 +796,21 @@ def groups(params: Params, L) -> tuple:
     """
     g = nd_groups(params, L, params.orbit_rate)
     return g.nu, g.omega_c2
+
+
+def natural_frequencies_si(params: Params, L, modes: ModeCounts) -> dict:
+    """`natural_frequencies` for SI inputs, in rad/s (circular orbit at params.orbit_rate).
+
+    Args:
+        params: the `Params`.
+        L: unstretched tether length [m].
+        modes: the mode counts.
+
+    Returns:
+        The dict of `natural_frequencies`, every entry multiplied by the orbital rate
+        [rad/s].
+    """
+    nu, omega_c2 = groups(params, L)
+    f = natural_frequencies(nu, omega_c2, modes)
+    w = float(params.orbit_rate)
+    return {key: v * w for key, v in f.items()}
