@@ -153,7 +153,11 @@ def run_form(spec: SweepSpec, settings: ReliabilitySettings, *, progress: bool =
         point in SI, the exact margin along the ray and its root).
     """
     space = standard_space(spec)
-    fn = margin_and_gradient(space, settings.objective, settings.config)
+    # the FORM points and the rays share one compiled forward program
+    rows = max(settings.starts, len(RAY_FACTORS))
+    fn = margin_and_gradient(
+        space, settings.objective, settings.config, grad_rows=settings.starts, exact_rows=rows
+    )
     starts = start_points(space.dim, settings)
     t0 = time.perf_counter()
 
@@ -183,7 +187,8 @@ def run_form(spec: SweepSpec, settings: ReliabilitySettings, *, progress: bool =
         p = pts[grp[0]]
         beta = _signed(p.beta, g0)
         ray_u = np.asarray(RAY_FACTORS)[:, None] * p.u[None]
-        ray = _ray_root(exact_margins(space, ray_u, float(settings.objective.tension_floor)), p.u)
+        floor = float(settings.objective.tension_floor)
+        ray = _ray_root(exact_margins(space, ray_u, floor, rows=rows), p.u)
         exact_beta = None if ray["beta"] is None else _signed(ray["beta"], g0)
         designs.append(
             {
@@ -220,6 +225,8 @@ def run_form(spec: SweepSpec, settings: ReliabilitySettings, *, progress: bool =
         "design_points": designs,
         "several_failure_regions": sum(d["converged"] for d in designs) > 1,
         "gradient_evaluations": sum(p.iterations for p in pts),
+        # forward runs: the exact margin at every point FORM evaluated, and along the rays
+        "forward_runs": sum(p.iterations for p in pts) + len(RAY_FACTORS) * len(designs),
         "form_seconds": round(form_seconds, 1),
     }
 
@@ -227,8 +234,11 @@ def run_form(spec: SweepSpec, settings: ReliabilitySettings, *, progress: bool =
 def importance_spec(spec: SweepSpec, designs: list[dict], samples: int) -> SweepSpec:
     """The spec whose draws come from the mixture centred at the design points.
 
-    Components: the converged design points (the exact ray root where found, else the
-    FORM point), weighted by their first-order probabilities.
+    Components: the converged design points; when none converged, the end point of
+    every distinct group whose exact margin there is at most half the median's (the
+    search got close to the limit state; the estimate stays unbiased whatever the
+    centres, only its variance depends on them).  Each is placed at the exact-margin
+    root on its ray where one was found, and weighted by its first-order probability.
 
     Args:
         spec: the sweep spec.
@@ -239,12 +249,19 @@ def importance_spec(spec: SweepSpec, designs: list[dict], samples: int) -> Sweep
         The `SweepSpec` with `importance` set.
 
     Raises:
-        ValueError: no converged design point.
+        ValueError: no design point to centre on.
     """
     names = [k for k in spec.dispersions]
     use = [d for d in designs if d["converged"]]
     if not use:
-        raise ValueError("no converged design point: nothing to centre the sampling on")
+        g0 = designs[0]["ray"]["margin"][0] if designs else None
+        use = [
+            d
+            for d in designs
+            if g0 is not None and g0 > 0 and d["g_N"] <= 0.5 * g0 or g0 is not None and g0 <= 0
+        ]
+    if not use:
+        raise ValueError("no design point near the limit state: nothing to centre the sampling on")
     centers, weights = [], []
     for d in use:
         u = np.asarray(d["u"])

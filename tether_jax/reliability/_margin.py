@@ -44,7 +44,13 @@ def soft_margin(u, space: StandardSpace, objective: Objective, config: GradConfi
 
 
 def margin_and_gradient(
-    space: StandardSpace, objective: Objective, config: GradConfig, *, exact: bool = True
+    space: StandardSpace,
+    objective: Objective,
+    config: GradConfig,
+    *,
+    exact: bool = True,
+    grad_rows: int | None = None,
+    exact_rows: int | None = None,
 ):
     """A batched u -> (g, grad g) for `form`.
 
@@ -61,6 +67,9 @@ def margin_and_gradient(
         objective: the `Objective` (floor and scales).
         config: the `GradConfig`.
         exact: take g from the forward simulation (one forward batch per call).
+        grad_rows: pad every gradient batch to this many rows (one compiled program
+            while FORM's starts stop one by one; default: the rows given).
+        exact_rows: the `rows` of those forward batches.
 
     Returns:
         A function (k, dim) -> ((k,) g [N], (k, dim) dg/du [N]) returning NumPy arrays
@@ -95,10 +104,14 @@ def margin_and_gradient(
 
     def fn(u):
         u = np.atleast_2d(np.asarray(u, dtype=np.float64))
-        g, grad = soft(u)
+        n = u.shape[0]
+        pad = max(n, grad_rows or 0) - n  # a fixed batch: no recompilation as starts stop
+        g, grad = soft(np.concatenate([u, np.repeat(u[-1:], pad, axis=0)]))
+        g, grad = g[:n], grad[:n]
         fn.last_soft = g
         if exact:
-            g = exact_margins(space, u, float(objective.tension_floor))["margin"]
+            g = exact_margins(space, u, float(objective.tension_floor), rows=exact_rows)
+            g = g["margin"]
         return g, grad
 
     fn.last_soft = None
@@ -124,7 +137,7 @@ def failure_indicator(status, min_tension, floor: float):
     return failed, definite
 
 
-def exact_margins(space: StandardSpace, u, floor: float) -> dict:
+def exact_margins(space: StandardSpace, u, floor: float, *, rows: int | None = None) -> dict:
     """The exact margin at given points, from the forward simulation (the spec's solver).
 
     g = min_tension - floor [N] (the hard minimum the sweeps report, the paper's hard
@@ -134,6 +147,8 @@ def exact_margins(space: StandardSpace, u, floor: float) -> dict:
         space: the `StandardSpace` (its spec gives the solver).
         u: (n, dim) standard-normal points.
         floor: the tension floor [N].
+        rows: the rows of the compiled batch (padded; at least n): calls with the same
+            rows share one compiled program (default n).
 
     Returns:
         {"u", "values", "margin", "status", "min_tension_N", "impulse_total_Ns"} as NumPy
@@ -141,7 +156,7 @@ def exact_margins(space: StandardSpace, u, floor: float) -> dict:
     """
     u = np.atleast_2d(np.asarray(u, dtype=np.float64))
     n = u.shape[0]
-    devices, size = devices_for(max(n, 2))
+    devices, size = devices_for(max(n, 2, rows or 0))
     rows = np.concatenate([u, np.repeat(u[-1:], size - n, axis=0)])
     values = np.asarray(jax.vmap(space.values)(jnp.asarray(rows)))
     inputs = jax.vmap(lambda v: space.apply(v))(jnp.asarray(values))

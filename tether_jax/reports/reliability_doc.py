@@ -152,7 +152,7 @@ def _row(s: dict) -> list[str]:
         p(imp),
         _fmt(imp["cov"], ".2f") if imp else "n/a",
         p(mc),
-        str(f["gradient_evaluations"]),
+        f"{f['gradient_evaluations']} + {f.get('forward_runs', 'n/a')}",
         _fmt(imp.get("monte_carlo_samples_for_same_cov"), ".3g") if imp else "n/a",
     ]
 
@@ -210,9 +210,10 @@ from the forward simulation the sweeps run (the paper's hard saturation, the spe
 solver). The gradient needs a smooth g: the log-sum-exp soft minimum of the tuning's
 differentiable solve (`tuning.soft_min_tension`, tau = 0.02 N, W = 1e-3 rad, with the
 smooth saturation of sharpness 20; without the slack event, whose root find multiplies
-the gradient's compile time: the design point lies where the minimum tension is the
-floor, far from slack, and an iterate that goes slack keeps g < 0), which lies below
-the hard minimum by about tau ln(duration near the minimum / W), a few tau.
+the gradient's compile time: an iterate that goes slack keeps g < 0 either way). The soft
+minimum differs from the hard one by about tau ln(duration near the minimum / W) (a few
+tau) and, in the quasi-static model, by the tuning's treatment of the fast-mode swing;
+the offsets measured at the FORM starts are listed per analysis.
 
 **Inputs.** The random dispersions of the sweep spec, mapped one by one to independent
 standard-normal coordinates u by each law's exact transform x = F^-1(Phi(u)) (normal:
@@ -268,7 +269,7 @@ def render(summaries: list[dict], report: Path, figures: Path) -> str:
         "P importance [95 %] (failures/samples)",
         "CoV",
         "P plain MC [95 %]",
-        "gradient evaluations",
+        "FORM cost: gradient + forward runs",
         "MC samples for the same CoV",
     )
     parts.append(_table(header, [_row(s) for s in summaries]))
@@ -287,6 +288,13 @@ def render(summaries: list[dict], report: Path, figures: Path) -> str:
             f"{[d['converged'] for d in f['design_points']]}"
             f"{' (several failure regions)' if f['several_failure_regions'] else ''}.\n\n"
         )
+        if f.get("g_soft_at_starts_N"):
+            hard = [st["history"][0]["g"] for st in f["starts"]]
+            pairs = ", ".join(
+                f"{_fmt(h, '+.3f')} / {_fmt(g, '+.3f')}"
+                for h, g in zip(hard, f["g_soft_at_starts_N"], strict=True)
+            )
+            parts.append(f"Margin at the starts, exact / soft [N]: {pairs}.\n\n")
         for k in ("importance", "monte_carlo"):
             if k in s:
                 r = s[k]
