@@ -365,3 +365,41 @@ def test_read_values_takes_a_flat_table_or_a_tuning_output(tmp_path):
     (tmp_path / "b.json").write_text('{"tuned": {"gains.K_c": 2.5}, "paper": {"cases": 3}}')
     assert read_values(tmp_path / "a.json") == {"gains.K_c": 1.5}
     assert read_values(tmp_path / "b.json") == {"gains.K_c": 2.5}
+
+
+def _design(u, g, converged, beta, t_root=None, g_median=0.5):
+    return {
+        "u": list(u),
+        "g_N": g,
+        "converged": converged,
+        "beta": beta,
+        "beta_exact": None if t_root is None else beta * t_root,
+        "ray": {"t_root": t_root, "margin": [g_median]},
+    }
+
+
+def test_importance_spec_centres_on_the_design_points():
+    """Converged points only, each at its exact-margin root on the ray, weighted by
+    Phi(-beta); a seed of its own; with none converged, the end points that got within
+    half the median's margin of the limit state (and none: a clear error)."""
+    spec = load_spec(FIG4)
+    names = list(spec.dispersions)
+    e0 = np.eye(len(names))[0]
+    e6 = np.eye(len(names))[6]
+    designs = [
+        _design(2.0 * e0, 0.0, True, 2.0, t_root=1.1),
+        _design(-3.0 * e6, 0.0, True, 3.0),
+        _design(1.0 * e0, 0.3, False, 1.0),
+    ]
+    s = rel.importance_spec(spec, designs, samples=64)
+    assert s.samples == 64 and s.seed == spec.seed + 1
+    c = s.importance.centers
+    assert len(c) == 2
+    assert c[0][names[0]] == pytest.approx(2.2) and c[1][names[6]] == pytest.approx(-3.0)
+    w = np.array([stats.norm.sf(2.2), stats.norm.sf(3.0)])
+    np.testing.assert_allclose(s.importance.weights, w / w.sum(), rtol=1e-12)
+    # none converged: the ones close to the limit state (g <= g_median / 2) are used
+    loose = [_design(e0, 0.1, False, 1.0), _design(e6, 0.4, False, 1.0)]
+    assert len(rel.importance_spec(spec, loose, 8).importance.centers) == 1
+    with pytest.raises(ValueError, match="nothing to centre"):
+        rel.importance_spec(spec, [_design(e0, 0.4, False, 1.0)], 8)

@@ -234,7 +234,9 @@ def run_form(spec: SweepSpec, settings: ReliabilitySettings, *, progress: bool =
 def importance_spec(spec: SweepSpec, designs: list[dict], samples: int) -> SweepSpec:
     """The spec whose draws come from the mixture centred at the design points.
 
-    Components: the converged design points; when none converged, the end point of
+    Its seed is the spec's + 1, so the importance samples are independent of the spec's
+    own samples (a plain Monte Carlo of the spec is an independent check).  Components:
+    the converged design points; when none converged, the end point of
     every distinct group whose exact margin there is at most half the median's (the
     search got close to the limit state; the estimate stays unbiased whatever the
     centres, only its variance depends on them).  Each is placed at the exact-margin
@@ -273,6 +275,7 @@ def importance_spec(spec: SweepSpec, designs: list[dict], samples: int) -> Sweep
     return dataclasses.replace(
         spec,
         samples=samples,
+        seed=spec.seed + 1,
         importance=ImportanceSampling(centers=tuple(centers), weights=tuple(weights)),
     )
 

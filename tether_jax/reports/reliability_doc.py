@@ -152,9 +152,35 @@ def _row(s: dict) -> list[str]:
         p(imp),
         _fmt(imp["cov"], ".2f") if imp else "n/a",
         p(mc),
-        f"{f['gradient_evaluations']} + {f.get('forward_runs', 'n/a')}",
+        f"{f['gradient_evaluations']} + {_forward_runs(f)}",
         _fmt(imp.get("monte_carlo_samples_for_same_cov"), ".3g") if imp else "n/a",
     ]
+
+
+def _agreement(imp: dict, mc: dict) -> str:
+    """One line: do the importance and plain Monte Carlo estimates agree?"""
+
+    def se(e):
+        if e["method"] == "monte_carlo":
+            return math.sqrt(max(e["p"] * (1 - e["p"]), 1e-300) / e["samples"])
+        return e["cov"] * e["p"] if math.isfinite(e["cov"]) else math.inf
+
+    s = math.hypot(se(imp), se(mc))
+    z = abs(imp["p"] - mc["p"]) / s if s > 0 else math.inf
+    overlap = imp["low"] <= mc["high"] and mc["low"] <= imp["high"]
+    verdict = "agree" if z < 2 else "DISAGREE"
+    return (
+        f"- importance sampling against plain Monte Carlo: difference {_fmt(imp['p'] - mc['p'])}"
+        f" = {_fmt(z, '.2f')} combined standard errors; 95 % intervals "
+        f"{'overlap' if overlap else 'do not overlap'}: the estimates {verdict}.\n"
+    )
+
+
+def _forward_runs(f: dict) -> int:
+    """FORM's forward runs: one per gradient evaluation (the exact margin) and the rays."""
+    if "forward_runs" in f:
+        return f["forward_runs"]
+    return f["gradient_evaluations"] + sum(len(d["ray"]["t"]) for d in f["design_points"])
 
 
 def _table(header, rows) -> str:
@@ -238,8 +264,9 @@ failure regions. As a check, the exact margin is evaluated along the ray t u*
 
 **Importance sampling.** u is drawn from a mixture of unit normals centred at the design
 points (the exact-margin root where found; weights proportional to their P_FORM): a
-sweep spec with an `importance` table, run by the sweep machinery (chunks, Parquet
-store, resume, every core). Each failure is weighted by the likelihood ratio
+sweep spec with an `importance` table and the spec's seed + 1 (independent of the spec's
+own samples, so plain Monte Carlo of the spec is an independent check), run by the sweep
+machinery (chunks, Parquet store, resume, every core). Each failure is weighted by the likelihood ratio
 phi(u) / h(u), which makes the mean unbiased whatever the accuracy of FORM; the 95 %
 interval is the normal one of the weighted mean. With no failure at all, the upper end is
 a rule-of-three bound. "MC samples for the same CoV" is (1 - P) / (P CoV^2), what plain
@@ -307,6 +334,8 @@ def render(summaries: list[dict], report: Path, figures: Path) -> str:
                     f"{_fmt(e['effective_samples'], '.1f')}, {_fmt(r['seconds'], '.0f')} s; "
                     f"minimum tension quantiles [N] {json.dumps(q)}\n"
                 )
+        if "importance" in s and "monte_carlo" in s:
+            parts.append(_agreement(s["importance"]["estimate"], s["monte_carlo"]["estimate"]))
         rows = _importance_rows(s)
         if rows:
             parts.append("\nThe design point (largest share first):\n\n")
