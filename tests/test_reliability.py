@@ -288,12 +288,14 @@ def test_failure_indicator_counts_slack_and_below_floor_and_leaves_the_unknown_o
 
 # ---- the margin of a retrieval ---------------------------------------------------------
 
-SHORT = {"params.L_final": 50e3}  # Fig. 4, 100 -> 50 km: the Eq. 17 phase
+# Fig. 4, 100 -> 15 km: the Eq. 17 phase and 5 km of thrusters (the soft minimum needs a
+# tension within ~700 tau of the floor somewhere: exp(-z) underflows above ~14 N)
+SHORT = {"params.L_final": 15e3}
 
 
 @pytest.mark.slow
 def test_soft_margin_gradient_matches_central_differences_and_the_exact_margin():
-    """The gradient of g(u) through the differentiable solve (Fig. 4, 100 -> 50 km) against
+    """The gradient of g(u) through the differentiable solve (Fig. 4, 100 -> 15 km) against
     central differences of g along three inputs, and g against the exact margin of the
     forward simulation (min tension - floor; the soft minimum is below the hard one by
     about tau ln(duration near the minimum / W), a few tau)."""
@@ -301,7 +303,7 @@ def test_soft_margin_gradient_matches_central_differences_and_the_exact_margin()
     spec = dataclasses.replace(spec, set={**spec.set, **SHORT})
     sp = rel.standard_space(spec)
     obj = tu.Objective()
-    cfg = tu.GradConfig(rtol=1e-10, atol=1e-12)
+    cfg = tu.GradConfig(rtol=1e-9, atol=1e-11, slack_event=False)
     u0 = np.zeros(sp.dim)
     u0[0], u0[6] = 0.5, -0.5
 
@@ -310,7 +312,7 @@ def test_soft_margin_gradient_matches_central_differences_and_the_exact_margin()
 
     gj = jax.jit(g)
     grad = np.asarray(jax.jit(jax.grad(g))(jnp.asarray(u0)))
-    h = 1e-3
+    h = 1e-2  # g (~8 N) carries ~1e-8 of solver noise: a smaller h would amplify it
     for i in (
         sp.names.index("q0.alpha"),
         sp.names.index("params.m_s"),

@@ -181,7 +181,7 @@ def run_form(spec: SweepSpec, settings: ReliabilitySettings, *, progress: bool =
     pts = form(fn, starts, settings.form, callback=report_and_keep)
     form_seconds = time.perf_counter() - t0
     g0 = pts[0].history[0]["g"]
-    groups = distinct_points(pts)
+    groups = distinct_points(pts, g_scale=g0)
     designs = []
     for grp in groups:
         p = pts[grp[0]]

@@ -204,19 +204,30 @@ def form(
     return pts
 
 
-def distinct_points(points: list[FormPoint], cos_tol: float = 0.98) -> list[list[int]]:
+def distinct_points(
+    points: list[FormPoint], cos_tol: float = 0.98, g_scale: float | None = None
+) -> list[list[int]]:
     """Group the starts by design point: the same failure region when the directions of
     their u* agree (cos >= cos_tol).
 
     Args:
         points: the `FormPoint`s (converged or not).
         cos_tol: the cosine above which two u* are one design point.
+        g_scale: a margin scale (e.g. |g| at the median): an unconverged point with
+            |g| <= g_scale / 10 counts as near the limit state.
 
     Returns:
-        Groups of start indices, each sorted by beta (the first is the group's design
-        point), the groups sorted by their smallest beta.
+        Groups of start indices; in each, the converged points first, then those near the
+        limit state, then the rest, each by beta (the first is the group's design point);
+        the groups in the same order of their first points.
     """
-    order = sorted(range(len(points)), key=lambda i: points[i].beta)
+
+    def key(i):
+        p = points[i]
+        near = g_scale is not None and abs(p.g) <= 0.1 * abs(g_scale)
+        return (not p.converged, not (p.converged or near), p.beta)
+
+    order = sorted(range(len(points)), key=key)
     groups: list[list[int]] = []
     for i in order:
         ui = points[i].u

@@ -25,8 +25,11 @@ def soft_margin(u, space: StandardSpace, objective: Objective, config: GradConfi
     T_soft is the log-sum-exp soft minimum of both end tensions over the whole run
     (`tuning.soft_min_tension`, width `objective.tension_temperature`), computed by
     the differentiable solve (`tuning.solve_case`: the smooth saturation of
-    `config.clip_sharpness`, the slack event).  g > 0 safe, g < 0 failed.  Pure and
-    jit/vmap/grad-safe.
+    `config.clip_sharpness`, the slack event if configured).  g > 0 safe, g < 0 failed.
+    Pure and jit/vmap/grad-safe.  Finite while the tension comes within ~700 tau of the
+    floor somewhere in the run (14 N at the default tau: e^{(floor - tension)/tau}
+    underflows beyond): true of every retrieval to 250 m, not of short ones that stop at
+    long lengths.
 
     Args:
         u: (dim,) standard-normal coordinates of the spec's random inputs.

@@ -266,11 +266,11 @@ failure regions. As a check, the exact margin is evaluated along the ray t u*
 points (the exact-margin root where found; weights proportional to their P_FORM): a
 sweep spec with an `importance` table and the spec's seed + 1 (independent of the spec's
 own samples, so plain Monte Carlo of the spec is an independent check), run by the sweep
-machinery (chunks, Parquet store, resume, every core). Each failure is weighted by the likelihood ratio
-phi(u) / h(u), which makes the mean unbiased whatever the accuracy of FORM; the 95 %
-interval is the normal one of the weighted mean. With no failure at all, the upper end is
-a rule-of-three bound. "MC samples for the same CoV" is (1 - P) / (P CoV^2), what plain
-Monte Carlo would need for the same relative error.
+machinery (chunks, Parquet store, resume, every core). Each failure is weighted by the
+likelihood ratio phi(u) / h(u), which makes the mean unbiased whatever the accuracy of
+FORM; the 95 % interval is the normal one of the weighted mean. With no failure at all,
+the upper end is a rule-of-three bound. "MC samples for the same CoV" is
+(1 - P) / (P CoV^2), what plain Monte Carlo would need for the same relative error.
 
 """
 
