@@ -169,12 +169,12 @@ def exact_margins(space: StandardSpace, u, floor: float, *, rows: int | None = N
     status, summary, _ = batch_runner(space.spec.solver, devices)(*inputs)
     status = np.asarray(status)[:n]
     tmin = np.asarray(summary["min_tension_N"], dtype=np.float64)[:n]
-    failed, definite = failure_indicator(status, tmin, floor)
+    _, definite = failure_indicator(status, tmin, floor)
     g = np.where(status == int(Status.SLACK), -floor, tmin - floor)
     return {
         "u": u,
         "values": values[:n],
-        "margin": np.where(definite, np.minimum(g, tmin - floor), np.nan),
+        "margin": np.where(definite, g, np.nan),
         "status": status,
         "min_tension_N": tmin,
         "impulse_total_Ns": np.asarray(summary["impulse_total_Ns"], dtype=np.float64)[:n],
