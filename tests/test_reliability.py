@@ -369,28 +369,30 @@ def test_read_values_takes_a_flat_table_or_a_tuning_output(tmp_path):
     assert read_values(tmp_path / "b.json") == {"gains.K_c": 2.5}
 
 
-def _design(u, g, converged, beta, t_root=None, g_median=0.5):
+def _design(u, g, converged, beta, r_root=None, g_median=0.5):
+    u = np.asarray(u, dtype=float)
     return {
         "u": list(u),
         "g_N": g,
         "converged": converged,
         "beta": beta,
-        "beta_exact": None if t_root is None else beta * t_root,
-        "ray": {"t_root": t_root, "margin": [g_median]},
+        "beta_exact": r_root,
+        "ray": {"r_root": r_root, "direction": list(u / np.linalg.norm(u)), "margin": [g_median]},
     }
 
 
 def test_importance_spec_centres_on_the_design_points():
-    """Converged points only, each at its exact-margin root on the ray, weighted by
-    Phi(-beta); a seed of its own; with none converged, the end points that got within
-    half the median's margin of the limit state (and none: a clear error)."""
+    """The points whose ray crosses the exact limit state, each at that root, weighted by
+    Phi(-beta); a seed of its own; without a root, the converged points, then the end
+    points that got within half the median's margin of the limit state (and none: a
+    clear error)."""
     spec = load_spec(FIG4)
     names = list(spec.dispersions)
     e0 = np.eye(len(names))[0]
     e6 = np.eye(len(names))[6]
     designs = [
-        _design(2.0 * e0, 0.0, True, 2.0, t_root=1.1),
-        _design(-3.0 * e6, 0.0, True, 3.0),
+        _design(2.0 * e0, 0.0, True, 2.0, r_root=2.2),
+        _design(-3.0 * e6, 0.0, False, 3.0, r_root=3.0),
         _design(1.0 * e0, 0.3, False, 1.0),
     ]
     s = rel.importance_spec(spec, designs, samples=64)
@@ -400,7 +402,9 @@ def test_importance_spec_centres_on_the_design_points():
     assert c[0][names[0]] == pytest.approx(2.2) and c[1][names[6]] == pytest.approx(-3.0)
     w = np.array([stats.norm.sf(2.2), stats.norm.sf(3.0)])
     np.testing.assert_allclose(s.importance.weights, w / w.sum(), rtol=1e-12)
-    # none converged: the ones close to the limit state (g <= g_median / 2) are used
+    # no root: the converged ones; none converged: those near the limit state
+    conv = [_design(2 * e0, 0.0, True, 2.0), _design(e6, 0.1, False, 1.0)]
+    assert [c[names[0]] for c in rel.importance_spec(spec, conv, 8).importance.centers] == [2.0]
     loose = [_design(e0, 0.1, False, 1.0), _design(e6, 0.4, False, 1.0)]
     assert len(rel.importance_spec(spec, loose, 8).importance.centers) == 1
     with pytest.raises(ValueError, match="nothing to centre"):

@@ -23,6 +23,7 @@ into a folder; `tether-jax reliability` is its command.
 from ._analysis import (
     RAY_FACTORS,
     RESULT_FORMAT,
+    SEARCH_RADII,
     ReliabilitySettings,
     analyze,
     estimate_from_store,
@@ -53,6 +54,7 @@ __all__ = [
     "DEFINITE",
     "RAY_FACTORS",
     "RESULT_FORMAT",
+    "SEARCH_RADII",
     "Estimate",
     "FormPoint",
     "FormSettings",

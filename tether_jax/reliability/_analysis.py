@@ -31,8 +31,12 @@ from ._stats import (
 
 RESULT_FORMAT = "tether_jax.reliability/1"
 
-# the ray u = t u* on which the exact margin is evaluated around a design point
+# the exact margin is evaluated along a ray r d from the median: around a converged
+# design point u* (d = u*/|u*|) at r = t |u*| for these t ...
 RAY_FACTORS = (0.0, 0.5, 0.8, 0.9, 0.95, 1.0, 1.05, 1.1, 1.2, 1.5, 2.0)
+# ... and, when FORM did not converge, along its failure direction d = alpha (from the
+# gradient at the group's end point) at these radii (standard-normal units)
+SEARCH_RADII = (0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0, 8.0)
 
 
 @dataclasses.dataclass
@@ -118,19 +122,30 @@ def start_points(dim: int, settings: ReliabilitySettings) -> np.ndarray:
     return np.concatenate([np.zeros((1, dim)), settings.start_radius * d])
 
 
-def _ray_root(ray: dict, u_star: np.ndarray) -> dict:
-    """The first sign change of the exact margin along t u*, by linear interpolation."""
-    g = ray["margin"]
-    t = np.asarray(RAY_FACTORS)
-    out = {"t": t.tolist(), "margin": [None if not np.isfinite(v) else float(v) for v in g]}
-    for i in range(len(t) - 1):
+def _ray(space, p, floor: float, rows: int) -> dict:
+    """The exact margin along the ray r d from the median, and its first root.
+
+    d = u*/|u*| at r = t |u*| (`RAY_FACTORS`) for a converged point; otherwise d =
+    alpha, the failure direction of the gradient at the point, at r in `SEARCH_RADII`.
+    The root is the first sign change, by linear interpolation.
+    """
+    if p.converged and np.linalg.norm(p.u) > 0:
+        d = p.u / np.linalg.norm(p.u)
+        r = np.asarray(RAY_FACTORS) * np.linalg.norm(p.u)
+    else:
+        d = p.alpha
+        r = np.asarray(SEARCH_RADII)
+    g = exact_margins(space, r[:, None] * d[None], floor, rows=rows)["margin"]
+    out = {
+        "direction": d.tolist(),
+        "radii": r.tolist(),
+        "margin": [None if not np.isfinite(v) else float(v) for v in g],
+        "r_root": None,
+    }
+    for i in range(len(r) - 1):
         if np.isfinite(g[i]) and np.isfinite(g[i + 1]) and g[i] > 0 >= g[i + 1]:
-            tr = t[i] + (t[i + 1] - t[i]) * g[i] / (g[i] - g[i + 1])
-            out["t_root"] = float(tr)
-            out["beta"] = float(tr * np.linalg.norm(u_star))
-            return out
-    out["t_root"] = None
-    out["beta"] = None
+            out["r_root"] = float(r[i] + (r[i + 1] - r[i]) * g[i] / (g[i] - g[i + 1]))
+            break
     return out
 
 
@@ -154,7 +169,7 @@ def run_form(spec: SweepSpec, settings: ReliabilitySettings, *, progress: bool =
     """
     space = standard_space(spec)
     # the FORM points and the rays share one compiled forward program
-    rows = max(settings.starts, len(RAY_FACTORS))
+    rows = max(settings.starts, len(RAY_FACTORS), len(SEARCH_RADII))
     fn = margin_and_gradient(
         space, settings.objective, settings.config, grad_rows=settings.starts, exact_rows=rows
     )
@@ -186,10 +201,8 @@ def run_form(spec: SweepSpec, settings: ReliabilitySettings, *, progress: bool =
     for grp in groups:
         p = pts[grp[0]]
         beta = _signed(p.beta, g0)
-        ray_u = np.asarray(RAY_FACTORS)[:, None] * p.u[None]
-        floor = float(settings.objective.tension_floor)
-        ray = _ray_root(exact_margins(space, ray_u, floor, rows=rows), p.u)
-        exact_beta = None if ray["beta"] is None else _signed(ray["beta"], g0)
+        ray = _ray(space, p, float(settings.objective.tension_floor), rows)
+        exact_beta = None if ray["r_root"] is None else _signed(ray["r_root"], g0)
         designs.append(
             {
                 "starts": grp,
@@ -226,7 +239,7 @@ def run_form(spec: SweepSpec, settings: ReliabilitySettings, *, progress: bool =
         "several_failure_regions": sum(d["converged"] for d in designs) > 1,
         "gradient_evaluations": sum(p.iterations for p in pts),
         # forward runs: the exact margin at every point FORM evaluated, and along the rays
-        "forward_runs": sum(p.iterations for p in pts) + len(RAY_FACTORS) * len(designs),
+        "forward_runs": sum(p.iterations for p in pts) + rows * len(designs),
         "form_seconds": round(form_seconds, 1),
     }
 
@@ -236,11 +249,11 @@ def importance_spec(spec: SweepSpec, designs: list[dict], samples: int) -> Sweep
 
     Its seed is the spec's + 1, so the importance samples are independent of the spec's
     own samples (a plain Monte Carlo of the spec is an independent check).  Components:
-    the converged design points; when none converged, the end point of
-    every distinct group whose exact margin there is at most half the median's (the
-    search got close to the limit state; the estimate stays unbiased whatever the
-    centres, only its variance depends on them).  Each is placed at the exact-margin
-    root on its ray where one was found, and weighted by its first-order probability.
+    the design points whose ray crosses the exact limit state, each placed at that
+    root (r_root d); failing those, the converged points, and then the end points
+    that got within half the median's margin of the limit state.  The estimate stays
+    unbiased whatever the centres (only its variance depends on them).  Each component
+    is weighted by its first-order probability.
 
     Args:
         spec: the sweep spec.
@@ -254,21 +267,21 @@ def importance_spec(spec: SweepSpec, designs: list[dict], samples: int) -> Sweep
         ValueError: no design point to centre on.
     """
     names = [k for k in spec.dispersions]
-    use = [d for d in designs if d["converged"]]
-    if not use:
-        g0 = designs[0]["ray"]["margin"][0] if designs else None
-        use = [
-            d
-            for d in designs
-            if g0 is not None and g0 > 0 and d["g_N"] <= 0.5 * g0 or g0 is not None and g0 <= 0
-        ]
-    if not use:
+    g0 = designs[0]["ray"]["margin"][0] if designs else None
+    near = [d for d in designs if g0 is not None and (g0 <= 0 or d["g_N"] <= 0.5 * g0)]
+    for use in (
+        [d for d in designs if d["ray"]["r_root"] is not None],
+        [d for d in designs if d["converged"]],
+        near,
+    ):
+        if use:
+            break
+    else:
         raise ValueError("no design point near the limit state: nothing to centre the sampling on")
     centers, weights = [], []
     for d in use:
-        u = np.asarray(d["u"])
-        t = d["ray"]["t_root"]
-        u = u * (t if t is not None else 1.0)
+        r = d["ray"]["r_root"]
+        u = np.asarray(d["u"]) if r is None else r * np.asarray(d["ray"]["direction"])
         centers.append({k: float(v) for k, v in zip(names, u, strict=True)})
         beta = d["beta_exact"] if d["beta_exact"] is not None else d["beta"]
         weights.append(max(std_normal_sf(beta), 1e-300))

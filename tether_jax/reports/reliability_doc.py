@@ -180,7 +180,7 @@ def _forward_runs(f: dict) -> int:
     """FORM's forward runs: one per gradient evaluation (the exact margin) and the rays."""
     if "forward_runs" in f:
         return f["forward_runs"]
-    return f["gradient_evaluations"] + sum(len(d["ray"]["t"]) for d in f["design_points"])
+    return f["gradient_evaluations"] + sum(len(d["ray"]["radii"]) for d in f["design_points"])
 
 
 def _table(header, rows) -> str:
@@ -259,8 +259,10 @@ hard one at the starts). beta = |u*| (negative when the median itself fails),
 P_FORM = Phi(-beta), and the direction cosines alpha = -grad g / |grad g| at u*:
 alpha_i^2 is input i's share of the failure. Starts whose u* point the same way
 (cos >= 0.98) are one design point; several distinct converged points mean several
-failure regions. As a check, the exact margin is evaluated along the ray t u*
-(t = 0 ... 2); "beta (exact margin)" is its root, by linear interpolation.
+failure regions. Then the exact margin is evaluated along a ray from the median: through
+a converged u* (at 0 ... 2 |u*|), or, where FORM did not converge, along its failure
+direction alpha at |u| = 0 ... 8; "beta (exact margin)" is the first root on that ray,
+by linear interpolation, and the importance sampling is centred there.
 
 **Importance sampling.** u is drawn from a mixture of unit normals centred at the design
 points (the exact-margin root where found; weights proportional to their P_FORM): a
