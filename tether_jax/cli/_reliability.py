@@ -98,7 +98,9 @@ def cmd_reliability(args) -> int:
             f"P_FORM {d['p_form']:.3g}"
         )
     for k in ("importance", "monte_carlo"):
-        if k in r:
+        if k in r and "skipped" in r[k]:
+            lines.append(f"  {k.replace('_', ' ')}: skipped: {r[k]['skipped']}")
+        elif k in r:
             e = r[k]["estimate"]
             lines.append(
                 f"  {k.replace('_', ' ')}: P = {e['p']:.3g} [{e['low']:.3g}, {e['high']:.3g}] "

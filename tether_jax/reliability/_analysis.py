@@ -400,8 +400,25 @@ def analyze(
         "settings": settings.to_dict(),
         "form": fr,
     }
-    if settings.samples:
-        ispec = importance_spec(spec, fr["design_points"], settings.samples)
+    try:
+        ispec = importance_spec(spec, fr["design_points"], max(settings.samples, 1))
+    except ValueError:
+        ispec = None
+        r_max = max(max(d["ray"]["radii"]) for d in fr["design_points"])
+        result["importance"] = {
+            "skipped": (
+                f"no failure found: the exact margin stays > 0 along the rays of all "
+                f"{len(fr['design_points'])} design directions out to |u| = {r_max:g}, and "
+                f"no FORM end point came near the limit state"
+            ),
+            "searched_radius": r_max,
+            # what a planar limit state at that distance would give: a statement about the
+            # directions searched, not an estimate
+            "p_form_at_searched_radius": std_normal_sf(r_max),
+        }
+        if progress:
+            print(f"importance sampling skipped: {result['importance']['skipped']}", flush=True)
+    if settings.samples and ispec is not None:
         t = time.perf_counter()
         run = run_sweep(ispec, out / "importance", chunk=settings.chunk, progress=progress)
         r = estimate_from_store(ispec, out / "importance", floor)

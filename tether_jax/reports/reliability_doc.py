@@ -17,6 +17,7 @@ import numpy as np
 
 from ..io import write_bytes_atomic
 from ..plots import figure_for_file
+from ..reliability import std_normal_sf
 
 
 def _fmt(v, spec=".3g") -> str:
@@ -41,7 +42,9 @@ def condense(result: dict) -> dict:
     f = dict(result["form"])
     out["form"] = f
     for k in ("importance", "monte_carlo"):
-        if k in result:
+        if k in result and "skipped" in result[k]:
+            out[k] = dict(result[k])
+        elif k in result:
             r = result[k]
             out[k] = {
                 "estimate": r["estimate"],
@@ -101,7 +104,7 @@ def plot_cloud(result: dict, path: Path) -> Path | None:
     """
     imp = result.get("importance")
     designs = result["form"]["design_points"]
-    if not imp or not designs:
+    if not imp or "skipped" in imp or not designs:
         return None
     names = result["form"]["fields"]
     alpha = np.array([designs[0]["alpha"][k] for k in names])
@@ -135,9 +138,14 @@ def _row(s: dict) -> list[str]:
     d = f["design_points"][0] if f["design_points"] else {}
     imp = s.get("importance", {}).get("estimate")
     mc = s.get("monte_carlo", {}).get("estimate")
+    skipped = s.get("importance", {}).get("skipped")
 
-    def p(e):
+    def p(e, kind="monte_carlo"):
         if not e:
+            if skipped and kind == "importance":
+                r = s["importance"]["searched_radius"]
+                bound = f"Phi(-{r:g}) = {std_normal_sf(r):.1e}"
+                return f"no failure found out to \\|u\\| = {r:g} ({bound})"
             return "not run"
         return (
             f"{_fmt(e['p'])} [{_fmt(e['low'])}, {_fmt(e['high'])}] ({e['failures']}/{e['samples']})"
@@ -149,7 +157,7 @@ def _row(s: dict) -> list[str]:
         _fmt(d.get("beta"), ".3f"),
         _fmt(d.get("beta_exact"), ".3f"),
         _fmt(d.get("p_form_exact") if d.get("p_form_exact") is not None else d.get("p_form")),
-        p(imp),
+        p(imp, "importance"),
         _fmt(imp["cov"], ".2f") if imp else "n/a",
         p(mc),
         f"{f['gradient_evaluations']} + {_forward_runs(f)}",
@@ -325,7 +333,9 @@ def render(summaries: list[dict], report: Path, figures: Path) -> str:
             )
             parts.append(f"Margin at the starts, exact / soft [N]: {pairs}.\n\n")
         for k in ("importance", "monte_carlo"):
-            if k in s:
+            if k in s and "skipped" in s[k]:
+                parts.append(f"- {k.replace('_', ' ')}: skipped: {s[k]['skipped']}.\n")
+            elif k in s:
                 r = s[k]
                 e = r["estimate"]
                 q = {k: round(v, 4) for k, v in r["min_tension_N_quantiles"].items()}
@@ -336,7 +346,7 @@ def render(summaries: list[dict], report: Path, figures: Path) -> str:
                     f"{_fmt(e['effective_samples'], '.1f')}, {_fmt(r['seconds'], '.0f')} s; "
                     f"minimum tension quantiles [N] {json.dumps(q)}\n"
                 )
-        if "importance" in s and "monte_carlo" in s:
+        if "estimate" in s.get("importance", {}) and "monte_carlo" in s:
             parts.append(_agreement(s["importance"]["estimate"], s["monte_carlo"]["estimate"]))
         rows = _importance_rows(s)
         if rows:
