@@ -139,6 +139,13 @@ def _row(s: dict) -> list[str]:
     imp = s.get("importance", {}).get("estimate")
     mc = s.get("monte_carlo", {}).get("estimate")
     skipped = s.get("importance", {}).get("skipped")
+    if not d:
+        beta_cell, p_form = "n/a", None
+    elif d["converged"]:
+        beta_cell, p_form = _fmt(d["beta"], ".3f"), d["p_form"]
+    else:  # an end point off the limit state: its |u| is not a reliability index
+        beta_cell = f"{_fmt(d['beta'], '.3f')} (not converged, g = {_fmt(d['g_N'], '+.3f')} N)"
+        p_form = None
 
     def p(e, kind="monte_carlo"):
         if not e:
@@ -154,9 +161,9 @@ def _row(s: dict) -> list[str]:
     return [
         s["label"],
         _fmt(f["g_median_N"], ".3f"),
-        _fmt(d.get("beta"), ".3f"),
+        beta_cell,
         _fmt(d.get("beta_exact"), ".3f"),
-        _fmt(d.get("p_form_exact") if d.get("p_form_exact") is not None else d.get("p_form")),
+        _fmt(d.get("p_form_exact") if d.get("p_form_exact") is not None else p_form),
         p(imp, "importance"),
         _fmt(imp["cov"], ".2f") if imp else "n/a",
         p(mc),
@@ -181,6 +188,36 @@ def _agreement(imp: dict, mc: dict) -> str:
         f"- importance sampling against plain Monte Carlo: difference {_fmt(imp['p'] - mc['p'])}"
         f" = {_fmt(z, '.2f')} combined standard errors; 95 % intervals "
         f"{'overlap' if overlap else 'do not overlap'}: the estimates {verdict}.\n"
+    )
+
+
+def _finding(s: dict) -> str:
+    """One sentence per analysis, from its numbers."""
+    f = s["form"]
+    d = f["design_points"][0] if f["design_points"] else None
+    top = ""
+    if d:
+        k = max(d["alpha"], key=lambda n: abs(d["alpha"][n]))
+        lead = "the failure is driven by" if d["converged"] else "the margin falls fastest along"
+        top = f"; {lead} {k} (alpha^2 = {d['alpha'][k] ** 2:.2f})"
+    imp = s.get("importance", {})
+    if "skipped" in imp:
+        lows = [min(m for m in x["ray"]["margin"] if m is not None) for x in f["design_points"]]
+        return (
+            f"- **{s['label']}**: no failure found. The exact margin stays between "
+            f"{min(lows):.3f} N and {f['g_median_N']:.3f} N (median) along every ray out to "
+            f"|u| = {imp['searched_radius']:g}{top}. P is then far below anything sampling "
+            f"can resolve here; no interval is claimed.\n"
+        )
+    e = imp.get("estimate")
+    if not e:
+        return f"- **{s['label']}**: FORM only.\n"
+    mc = e.get("monte_carlo_samples_for_same_cov")
+    return (
+        f"- **{s['label']}**: P = {_fmt(e['p'])} [{_fmt(e['low'])}, {_fmt(e['high'])}] from "
+        f"{e['samples']} importance samples and {f['gradient_evaluations']} FORM gradients "
+        f"(plain Monte Carlo would need ~{_fmt(mc, '.2g')} samples for the same CoV "
+        f"{_fmt(e['cov'], '.2f')}){top}.\n"
     )
 
 
@@ -311,6 +348,8 @@ def render(summaries: list[dict], report: Path, figures: Path) -> str:
     )
     parts.append(_table(header, [_row(s) for s in summaries]))
     parts.append("\n")
+    parts.extend(_finding(s) for s in summaries)
+    parts.append("\n")
     for s in summaries:
         lab = s["label"]
         f = s["form"]
@@ -350,7 +389,13 @@ def render(summaries: list[dict], report: Path, figures: Path) -> str:
             parts.append(_agreement(s["importance"]["estimate"], s["monte_carlo"]["estimate"]))
         rows = _importance_rows(s)
         if rows:
-            parts.append("\nThe design point (largest share first):\n\n")
+            what = (
+                "The design point"
+                if f["design_points"][0]["converged"]
+                else "FORM's end point (not converged: alpha is the direction of steepest "
+                "descent of the margin there)"
+            )
+            parts.append(f"\n{what}, largest share first:\n\n")
             parts.append(
                 _table(("input", "alpha", "alpha^2", "median (SI)", "design point (SI)"), rows)
             )
