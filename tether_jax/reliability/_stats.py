@@ -74,7 +74,8 @@ class Estimate:
             (sum w)^2 / sum w^2 over the failures (the plain count for Monte Carlo).
         method: "monte_carlo" (Wilson interval) or "importance" (normal interval of the
             weighted mean; with no failure, the upper end is 3 / n times the largest
-            likelihood ratio over the failure-free samples, a rule-of-three bound).
+            likelihood ratio among the samples: the rule of three on the sampling
+            density, a bound only where the ratio on the failure domain is no larger).
     """
 
     p: float

@@ -316,8 +316,9 @@ own samples, so plain Monte Carlo of the spec is an independent check), run by t
 machinery (chunks, Parquet store, resume, every core). Each failure is weighted by the
 likelihood ratio phi(u) / h(u), which makes the mean unbiased whatever the accuracy of
 FORM; the 95 % interval is the normal one of the weighted mean. With no failure at all,
-the upper end is a rule-of-three bound. "MC samples for the same CoV" is
-(1 - P) / (P CoV^2), what plain Monte Carlo would need for the same relative error.
+the upper end is the rule of three on the sampling density (a heuristic). "MC samples
+for the same CoV" is (1 - P) / (P CoV^2), what plain Monte Carlo would need for the same
+relative error.
 
 """
 
