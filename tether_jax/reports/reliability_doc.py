@@ -206,8 +206,10 @@ def _finding(s: dict) -> str:
         return (
             f"- **{s['label']}**: no failure found. The exact margin stays between "
             f"{min(lows):.3f} N and {f['g_median_N']:.3f} N (median) along every ray out to "
-            f"|u| = {imp['searched_radius']:g}{top}. P is then far below anything sampling "
-            f"can resolve here; no interval is claimed.\n"
+            f"|u| = {imp['searched_radius']:g}{top}. No probability or interval is "
+            f"claimed: a failure region, if any, lies beyond |u| = "
+            f"{imp['searched_radius']:g} along the {len(f['design_points'])} rays searched, "
+            f"or in a direction not searched.\n"
         )
     e = imp.get("estimate")
     if not e:
@@ -264,12 +266,26 @@ analysis), `tether_jax/cli/_reliability.py` (`tether-jax reliability`,
 `tether-jax reliability-report`), the importance table of a sweep spec
 (`tether_jax/sweep/_spec.py`, `ImportanceSampling`), tests in `tests/test_reliability.py`.
 
+The analyses on this page (2-core development machine; each line resumes if
+interrupted, and a finished FORM stage is reused):
+
 ```
-tether-jax reliability examples/sweeps/fig4-dispersions.toml --label fig4-paper --samples 1000
-tether-jax reliability examples/sweeps/fig4-dispersions.toml --label fig4-tuned \\
-    --values docs/figures/tuning/fig4/summary.json            # the tuned gains ("tuned")
-tether-jax reliability-report out/reliability/*/result.json   # this page
+S2=examples/sweeps/fig2-dispersions-qs.toml; S4=examples/sweeps/fig4-dispersions.toml
+T2=docs/figures/tuning/fig2/summary.json; T4=docs/figures/tuning/fig4/summary.json
+tether-jax reliability $S4 --label fig4-paper --iterations 8 --samples 500 --chunk 64
+tether-jax reliability $S4 --label fig4-tuned --values $T4 --iterations 8 --samples 500 --chunk 64
+tether-jax reliability $S2 --label fig2-paper --iterations 8 --samples 500 --monte-carlo 500
+tether-jax reliability $S2 --label fig2-tuned --values $T2 --iterations 8 --samples 500
+tether-jax reliability $S2 --label fig2-tuned-floor0.77 --values $T2 --tension-floor 0.77 \\
+    --iterations 8 --samples 500 --monte-carlo 1200
+tether-jax reliability-report out/reliability/*/result.json       # this page
 ```
+
+The tuned gains are those of docs/tuning.md (`--values` reads the "tuned" table). Two
+analyses check importance sampling against independent plain Monte Carlo: the paper's
+Fig. 2 gains, where failures are common (P ~ 0.4), and the tuned Fig. 2 gains against a
+0.77 N floor instead of 0.2 N, a case with P ~ 1e-2 (the floor, rather than a milder
+dispersion, moves P there: the inputs' laws stay those of the spec).
 
 ## Method
 
