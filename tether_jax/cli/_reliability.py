@@ -168,7 +168,7 @@ def add_commands(subparsers) -> None:
         type=positive_int,
         default=None,
         dest="cpu_devices",
-        help="split the CPU into N JAX devices (default: up to 2 per usable core)",
+        help="split the CPU into N JAX devices (default: one per usable core, as sweep)",
     )
     p.add_argument("--no-progress", action="store_false", dest="progress")
     p.set_defaults(func=cmd_reliability)
