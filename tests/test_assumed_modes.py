@@ -91,8 +91,10 @@ def test_layout():
 
 @pytest.mark.parametrize("modes", [MC(1, 1), MC(2, 2), MC(5, 4), MC(8, 6)])
 def test_quadrature_rule_is_converged(modes):
-    """The rule's N nodes against 2 N: energies equal to a few ulp (elastic amplitudes
-    0.1, so that the quartic (U_xi^2 + W_xi^2)^2 part of eps^2 matters)."""
+    """The rule's N nodes against 2 N: energies equal to rounding (elastic amplitudes
+    0.1, so that the quartic (U_xi^2 + W_xi^2)^2 part of eps^2 matters).  Measured:
+    below 1e-14 relative with NumPy 2 / jax 0.10, 1.2e-14 to 1.4e-14 with NumPy 1.26.4 /
+    jax 0.6.2 (the oldest supported); an under-resolved rule errs by orders more."""
     rng = np.random.default_rng(1)
     N2 = 2 * modes.quadrature_nodes
     for _ in range(3):
@@ -103,7 +105,7 @@ def test_quadrature_rule_is_converged(modes):
             (am.strain_energy, (q, WC2)),
         ):
             a, b = float(f(*args, modes)), float(f(*args, modes, N2))
-            assert abs(a - b) <= 1e-14 * abs(b), (f.__name__, a, b)
+            assert abs(a - b) <= 1e-13 * abs(b), (f.__name__, a, b)
 
 
 def _kinetic_orbital_frame(q, qd, nu, modes):
