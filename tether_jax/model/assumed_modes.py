@@ -255,15 +255,9 @@ def positions(q, modes: ModeCounts, nodes: int | None = None):
     Returns:
         (r (N, 3), r_s (3,)), per unit L, orbital-frame components.
     """
-    c = split(q, modes)
-    xi, _ = quadrature(modes, nodes)
-    phi, _, psi, _ = shape_functions(modes, xi)
-    i, j, k = frame(c.alpha, c.gamma)
-    U, W, V = phi @ c.A, phi @ c.B, psi @ c.C
-    xi = jnp.asarray(xi)
-    r = U[:, None] * i[None, :] + (xi + V)[:, None] * j[None, :] + W[:, None] * k[None, :]
-    r_s = (1.0 + jnp.sum(c.C)) * j
-    return r, r_s
+    rho, rho_s = body_positions(q, modes, nodes)
+    axes = jnp.stack(frame(q[0], q[1]))  # rows i, j, k in orbital-frame components
+    return rho @ axes, rho_s @ axes
 
 
 def strain(q, modes: ModeCounts, nodes: int | None = None):
