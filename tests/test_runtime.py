@@ -78,3 +78,49 @@ def test_the_solves_of_this_session_are_in_the_persistent_cache(fig4_result):
     assert int(fig4_result.status) == tj.Status.REACHED_FINAL_LENGTH
     names = [p.name for p in folder.iterdir()]
     assert any(n.startswith("jit__run_segment") for n in names), sorted(names)[:20]
+
+
+@pytest.mark.parametrize(
+    "name, longitudinal, module, inner",
+    [
+        ("fig4", "full", "_full", "_solve_qdd"),
+        ("fig2", "quasi_static", "_quasi_static", "_solve_slow"),
+    ],
+)
+def test_the_model_is_traced_once_per_program(monkeypatch, name, longitudinal, module, inner):
+    """The solver's stages, error estimate, monitors, events and output grid evaluate the
+    model 9 to 18 times per program; `model._traced.traced_once` traces it once and
+    inlines the jaxpr (tracing took most of a warm `simulate`: docs/performance.md,
+    "Tracing").  Counted by the acceleration solve's Python calls while one solve is
+    traced (the quasi-static Fig. 2 solve has two phases: the full model, then the
+    reduced one: 9 and 21 traces without `traced_once`)."""
+    import importlib
+
+    import jax
+
+    from tether_jax.model import _full
+
+    counts = {}
+
+    def counting(mod, fn_name):
+        real = getattr(mod, fn_name)
+
+        def f(*a, **k):
+            counts[fn_name] = counts.get(fn_name, 0) + 1
+            return real(*a, **k)
+
+        monkeypatch.setattr(mod, fn_name, f)
+
+    counting(importlib.import_module(f"tether_jax.model.{module}"), inner)
+    if module != "_full":
+        counting(_full, "_solve_qdd")
+    jax.clear_caches()  # no trace of an earlier test reused
+    options = tj.ModelOptions(longitudinal=longitudinal)
+    args = _float_leaves_as_arrays(
+        tj.paper_params(), tj.get_scenario(name, options=options), SolverConfig()
+    )
+    eqx.filter_make_jaxpr(solve)(*args)
+    # quasi-static: one more slow solve in the hand-over's initial-state reduction (21
+    # without traced_once)
+    expected = {inner: 1} if module == "_full" else {inner: 2, "_solve_qdd": 1}
+    assert counts == expected

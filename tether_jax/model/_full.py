@@ -13,8 +13,10 @@ from ._linalg import implicit_solution, solve_affine_arrow, solve_arrow
 from ._longitudinal import AbstractLongitudinalModel
 from ._state import TIME, unpack
 from ._system import System, acceleration_residual, apply_limit, context, kelvin_voigt, raw_thrusts
+from ._traced import traced_once
 
 
+@traced_once  # one Python trace per program (`_traced.py`)
 def vector_field_and_thrusts(theta, y, sys: System, implicit: bool = True):
     """The vector field of the full model and the applied thrusts.
 

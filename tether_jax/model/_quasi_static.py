@@ -58,6 +58,7 @@ from ._system import (
     raw_thrusts,
     tau_theta,
 )
+from ._traced import traced_once
 
 N_PHASE = 32  # phase points of the averages (uniform: spectral for smooth integrands)
 
@@ -234,6 +235,7 @@ class _Evaluation(NamedTuple):
     c2: jax.Array  # the slaved C2
 
 
+@traced_once  # one Python trace per program (`_traced.py`)
 def _evaluate(sys: System, theta, y) -> _Evaluation:
     q, qd, eta, J = _slow_state(y)
     ctx = context(sys, theta, q, qd, eta)
