@@ -11,6 +11,11 @@ scheduled first (`LONGEST_FIRST`) so that none of them is left running alone at 
 end.
 """
 
+import json
+import os
+import time
+from pathlib import Path
+
 import jax
 import numpy as np
 import pytest
@@ -131,3 +136,34 @@ def fig4_result(paper):
 def eq18_result(paper):
     """Thrusters alone with Eq. 18 from the start (~20 s)."""
     return tj.simulate(paper, tj.get_scenario("fig2-eq18"), **FULL_RUN)
+
+
+# ---- where the suite's time goes (opt-in) -----------------------------------------------
+# TETHER_JAX_TEST_TIMINGS=FOLDER writes, per test process, a JSON line per test with the
+# seconds JAX spent tracing, lowering and compiling (and loading from the persistent
+# cache) during it; benchmarks/suite_time.py runs the suite with it and sums them.
+_TIMINGS = os.environ.get("TETHER_JAX_TEST_TIMINGS")
+_compile_seconds: dict = {}
+
+
+def _record_jax_event(event, duration, **_):
+    _compile_seconds[event] = _compile_seconds.get(event, 0.0) + duration
+
+
+if _TIMINGS:
+    jax.monitoring.register_event_duration_secs_listener(_record_jax_event)
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_protocol(item, nextitem):
+        _compile_seconds.clear()
+        start = time.perf_counter()
+        yield
+        row = {
+            "test": item.nodeid,
+            "wall_s": time.perf_counter() - start,
+            **{k.rsplit("/", 1)[-1]: v for k, v in _compile_seconds.items()},
+        }
+        worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
+        Path(_TIMINGS).mkdir(parents=True, exist_ok=True)
+        with open(Path(_TIMINGS) / f"{worker}.jsonl", "a") as f:
+            f.write(json.dumps(row) + "\n")

@@ -9,8 +9,12 @@ no pyplot state and no display; `retrieval_figure` makes a pyplot figure, for sh
 
 from __future__ import annotations
 
-import matplotlib.figure
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:  # matplotlib is imported where a figure is made: ~1 s off every import
+    import matplotlib.figure
 
 PANELS = (
     "a) Length and rotations",
@@ -32,6 +36,8 @@ def figure_for_file(**kwargs) -> matplotlib.figure.Figure:
     Returns:
         The `matplotlib.figure.Figure`.
     """
+    import matplotlib.figure
+
     return matplotlib.figure.Figure(**kwargs)
 
 
