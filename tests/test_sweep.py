@@ -505,6 +505,34 @@ def test_modes_and_field_application(spec):
     assert float(sc.schedule.law.K_B1) == pytest.approx(5e3 / -0.36 + 100.0, rel=1e-15)
 
 
+def test_traced_setter_sets_scalars_and_entries_of_one_vector_under_jit_and_grad():
+    """`sweep.set_traced` (tuning's and reliability's setter): scalar fields and several
+    q0 entries (one vector node) at once, equal to `Target.set`, and differentiable: the
+    gradient of a sum of the set leaves with respect to the values is one per value."""
+    import jax
+    import jax.numpy as jnp
+
+    base = (tj.paper_params(), tj.get_scenario("fig4"))
+    names = ("params.m_s", "q0.alpha", "gains.K_c", "q0.B1")
+    targets = [sweep.resolve_field(k, base) for k in names]
+    vals = jnp.array([171.0, 3.3, 0.7, 2e-5])
+    p, sc = jax.jit(lambda v: sweep.set_traced(targets, v, base))(vals)
+    by_hand = base
+    for t, v in zip(targets, np.asarray(vals), strict=True):
+        by_hand = t.set(by_hand, v)
+    for t in targets:
+        assert float(t.get((p, sc))) == float(t.get(by_hand)), t.path
+    np.testing.assert_array_equal(
+        np.asarray(sc.q0)[[1, 2, 3, 5, 6, 7]], np.asarray(base[1].q0)[[1, 2, 3, 5, 6, 7]]
+    )
+
+    def total(v):
+        p, sc = sweep.set_traced(targets, v, base)
+        return p.m_s + sc.q0[0] + sc.control.gains.K_c + 10.0 * sc.q0[4]
+
+    np.testing.assert_array_equal(np.asarray(jax.grad(total)(vals)), [1.0, 1.0, 1.0, 10.0])
+
+
 # ---- execution: bit-for-bit invariances ------------------------------------------------
 
 

@@ -5,11 +5,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ..sweep import SweepSpec, SweepSpecError, Target, base_inputs, random_fields, resolve_field
+from ..sweep import (
+    SweepSpec,
+    SweepSpecError,
+    Target,
+    base_inputs,
+    random_fields,
+    resolve_field,
+    set_traced,
+)
 
 
 @dataclass(frozen=True)
@@ -91,15 +98,7 @@ class StandardSpace:
             The new (params, scenario).
         """
         inputs = self.base if inputs is None else inputs
-        for i, t in enumerate(self.targets):
-            v = values[i]
-            if t.index is None:
-                inputs = eqx.tree_at(t.node, inputs, v)
-            else:
-                inputs = eqx.tree_at(
-                    t.node, inputs, replace_fn=lambda a, v=v, j=t.index: jnp.asarray(a).at[j].set(v)
-                )
-        return inputs
+        return set_traced(self.targets, values, inputs)
 
     def as_dict(self, values) -> dict[str, float]:
         """{field: value} (JSON-ready floats).

@@ -131,7 +131,7 @@ from ._spec import (
     load_spec,
     with_overrides,
 )
-from .fields import Target, resolve_field
+from .fields import Target, resolve_field, set_traced
 
 SOLVERS = tuple(_SOLVER_TABLE)  # the solver names a spec may give
 SampleStatus = Status  # deprecated alias: one status vocabulary (`tether_jax.Status`)
@@ -166,6 +166,7 @@ __all__ = [
     "SweepSpec",
     "SweepSpecError",
     "Target",
+    "set_traced",
     "TruncNormal",
     "Uniform",
     "available_memory",

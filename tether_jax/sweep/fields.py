@@ -8,6 +8,7 @@ import dataclasses
 from dataclasses import dataclass
 
 import equinox as eqx
+import jax.numpy as jnp
 import numpy as np
 
 from ..model import COORDINATES
@@ -88,6 +89,39 @@ class Target:
             return a
 
         return eqx.tree_at(self.node, inputs, replace_fn=replace)
+
+
+def set_traced(targets, values, inputs):
+    """(params, scenario) with each target set to its value, traceable (jit/vmap/grad).
+
+    The one traced setter of the package (tuning's tunables, reliability's standard
+    space).  Entries of one q0/qd0 vector are set together; unlike `Target.set`, the
+    values stay traced JAX arrays (no host copy).
+
+    Args:
+        targets: the `Target`s (distinct fields).
+        values: one value per target (SI), e.g. a (n,) array.
+        inputs: (params, scenario).
+
+    Returns:
+        The new (params, scenario).
+    """
+    scalars = [(t, values[i]) for i, t in enumerate(targets) if t.index is None]
+    vectors: dict = {}
+    for i, t in enumerate(targets):
+        if t.index is not None:
+            vectors.setdefault((t.root, t.attrs), (t, []))[1].append((t.index, values[i]))
+    if scalars:
+        inputs = eqx.tree_at(
+            lambda tree: tuple(t.node(tree) for t, _ in scalars),
+            inputs,
+            replace=tuple(v for _, v in scalars),
+        )
+    for t, entries in vectors.values():
+        idx = np.array([j for j, _ in entries])
+        vals = jnp.stack([jnp.asarray(v) for _, v in entries])
+        inputs = eqx.tree_at(t.node, inputs, replace_fn=lambda a: jnp.asarray(a).at[idx].set(vals))
+    return inputs
 
 
 def _fields_of(obj) -> list[str]:

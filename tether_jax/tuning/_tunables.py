@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..model import GAIN_NAMES, AbstractSchedule
-from ..sweep import resolve_field
+from ..sweep import resolve_field, set_traced
 
 GAIN_TERMS = ("const", "per_nu", "per_inv_eta")
 
@@ -108,14 +108,12 @@ class Tunables(eqx.Module):
         Returns:
             (params, scenario) with the fields set.
         """
-        nodes, vals = [], []
+        targets, vals = [], []
         for i, (t, tied) in enumerate(zip(self.targets, self.tied, strict=True)):
             for target in (t, *tied):
-                nodes.append(target)
+                targets.append(target)
                 vals.append(values[i])
-        return eqx.tree_at(
-            lambda tree: tuple(n.node(tree) for n in nodes), inputs, replace=tuple(vals)
-        )
+        return set_traced(targets, vals, inputs)
 
     def as_dict(self, values) -> dict[str, float]:
         """The values by field path, including tied fields.
