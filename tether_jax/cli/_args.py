@@ -165,6 +165,23 @@ def default_cpu_devices(chunk: int | None) -> int | None:
     return n
 
 
+def add_cpu_devices(parser, use: str) -> None:
+    """The `--cpu-devices N` option of `sweep`, `tune` and `reliability`.
+
+    Args:
+        parser: the sub-command's parser.
+        use: what the devices serve and the default, for the help text.
+    """
+    parser.add_argument(
+        "--cpu-devices",
+        type=positive_int,
+        default=None,
+        dest="cpu_devices",
+        metavar="N",
+        help=f"split the CPU into N JAX devices ({use})",
+    )
+
+
 def set_cpu_devices(n, *, default: bool = False):
     """Split the CPU into `n` JAX devices.
 

@@ -18,6 +18,7 @@ from ..reports.reliability_doc import write_report
 from ..tuning import GradConfig, Objective
 from ._args import (
     CLIError,
+    add_cpu_devices,
     default_cpu_devices,
     finite_float,
     nonneg_int,
@@ -163,13 +164,7 @@ def add_commands(subparsers) -> None:
     )
     p.add_argument("--rtol", type=positive_float, default=1e-5, help="gradient solve rtol")
     p.add_argument("--atol", type=positive_float, default=1e-7, help="gradient solve atol")
-    p.add_argument(
-        "--cpu-devices",
-        type=positive_int,
-        default=None,
-        dest="cpu_devices",
-        help="split the CPU into N JAX devices (default: one per usable core, as sweep)",
-    )
+    add_cpu_devices(p, "default: one per usable core, as sweep")
     p.add_argument("--no-progress", action="store_false", dest="progress")
     p.set_defaults(func=cmd_reliability)
 

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from .. import sweep
 from ..sweep import report as sweep_report
-from ._args import default_cpu_devices, positive_int, set_cpu_devices
+from ._args import add_cpu_devices, default_cpu_devices, positive_int, set_cpu_devices
 
 
 def default_out(spec_path) -> Path:
@@ -231,13 +231,10 @@ def add_commands(subparsers) -> None:
         default=None,
         help="samples per vmapped batch (overrides the spec; bounds memory)",
     )
-    s.add_argument(
-        "--cpu-devices",
-        type=positive_int,
-        default=None,
-        dest="cpu_devices",
-        help="split the CPU into N JAX devices and shard each chunk over them (default: "
-        "one per usable core, at most one per 4 samples of the chunk)",
+    add_cpu_devices(
+        s,
+        "each chunk sharded over them; default: one per usable core, at most one per 4 "
+        "samples of the chunk",
     )
     s.add_argument(
         "--cluster",

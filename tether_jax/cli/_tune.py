@@ -22,6 +22,7 @@ from ..reports.tuning_doc import SPECS, TuningReportSettings, run_scenario, writ
 from ..solve import SOLVERS
 from ..tuning import ADJOINTS, GradConfig, LossWeights, Objective
 from ._args import (
+    add_cpu_devices,
     finite_float,
     nonneg_int,
     optional_positive,
@@ -304,13 +305,7 @@ def add_commands(subparsers) -> None:
                 dest=f"w_{name}",
                 help=f"weight of the {name} term [{unit}]",
             )
-        p.add_argument(
-            "--cpu-devices",
-            type=positive_int,
-            default=None,
-            dest="cpu_devices",
-            help="split the CPU into N JAX devices (used by the held-out Monte Carlo)",
-        )
+        add_cpu_devices(p, "used by the held-out Monte Carlo")
         p.add_argument(
             "--no-progress",
             action="store_false",
