@@ -409,3 +409,35 @@ def test_importance_spec_centres_on_the_design_points():
     assert len(rel.importance_spec(spec, loose, 8).importance.centers) == 1
     with pytest.raises(ValueError, match="nothing to centre"):
         rel.importance_spec(spec, [_design(e0, 0.4, False, 1.0)], 8)
+
+
+def test_analyze_reuses_a_form_stage_only_for_the_same_inputs_settings_and_code(
+    tmp_path, monkeypatch
+):
+    """out/form.json is reused for the same spec, settings and code fingerprint, and
+    recomputed when any changes (a stale stage after a code change was a review
+    finding).  FORM is replaced by a stub that counts its calls and finds no failure, so
+    no importance sampling runs (samples=0)."""
+    from tether_jax.reliability import _analysis
+
+    calls = []
+
+    def stub(spec, settings, progress=True):
+        calls.append(spec.identity())
+        ray = {"radii": [0.0, 8.0], "margin": [1.0, 0.5], "r_root": None, "direction": [1.0]}
+        return {"design_points": [{"ray": ray, "converged": False, "g_N": 1.0}]}
+
+    monkeypatch.setattr(_analysis, "run_form", stub)
+    settings = rel.ReliabilitySettings(samples=0)
+    spec = load_spec(FIG4)
+    r = rel.analyze(spec, tmp_path, settings=settings, progress=False)
+    assert "no failure found" in r["importance"]["skipped"] and len(calls) == 1
+    rel.analyze(spec, tmp_path, settings=settings, progress=False)
+    assert len(calls) == 1  # reused
+    rel.analyze(spec, tmp_path, settings=dataclasses.replace(settings, seed=1), progress=False)
+    assert len(calls) == 2  # other settings
+    monkeypatch.setattr(_analysis, "code_fingerprint", lambda: "other code")
+    rel.analyze(spec, tmp_path, settings=dataclasses.replace(settings, seed=1), progress=False)
+    assert len(calls) == 3  # other code
+    rel.analyze(spec, tmp_path, values={"gains.K_c": 0.5}, settings=settings, progress=False)
+    assert len(calls) == 4  # other inputs

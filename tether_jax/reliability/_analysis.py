@@ -5,6 +5,7 @@ the sweep machinery (chunks, Parquet store, resume), and plain Monte Carlo on re
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import math
 import time
@@ -336,6 +337,30 @@ def _with_values(spec: SweepSpec, values: Mapping[str, float] | None) -> SweepSp
     return dataclasses.replace(spec, set={**spec.set, **values})
 
 
+# the packages whose code the FORM stage's numbers depend on
+_FINGERPRINTED = ("model", "solve", "sweep", "tuning", "reliability")
+
+
+def code_fingerprint() -> str:
+    """A hash of the code behind a FORM stage: the sources of the layers it runs and the
+    versions of JAX and diffrax.  `analyze` reuses out/form.json only under the same one,
+    so a changed margin, model or FORM (an upgrade, a local edit) is recomputed.
+
+    Returns:
+        A hex digest (16 characters).
+    """
+    import diffrax
+    import jax
+
+    h = hashlib.sha256(f"jax {jax.__version__} diffrax {diffrax.__version__}".encode())
+    root = Path(__file__).resolve().parents[1]
+    for sub in _FINGERPRINTED:
+        for f in sorted((root / sub).rglob("*.py")):
+            h.update(f.relative_to(root).as_posix().encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
 def analyze(
     spec,
     out,
@@ -376,6 +401,7 @@ def analyze(
     key = {
         "spec": spec.identity(),
         "settings": {**settings.to_dict(), "samples": None, "monte_carlo": None},
+        "code": code_fingerprint(),
     }
     form_path = out / "form.json"
     fr = None
