@@ -6,9 +6,10 @@ accidental broadcasting in the model code.
 The suite runs on every core (pytest-xdist, `-n auto` in pyproject.toml) with one
 compilation cache for all its processes (workers, CLI subprocesses, notebook kernels,
 Dask workers), so a program compiled by one is loaded by the others.  Tests that share a
-module-scoped fixture run on one worker (`XDIST_GROUPS`), and the longest files are
-scheduled first (`LONGEST_FIRST`) so that none of them is left running alone at the
-end.
+module-scoped fixture run on one worker (`XDIST_GROUPS`), so do those of the paper's
+session-scoped retrievals (`PAPER_RUNS`: otherwise each worker simulates them), and the
+longest files are scheduled first (`LONGEST_FIRST`) so that none of them is left running
+alone at the end.
 """
 
 import json
@@ -88,12 +89,21 @@ LONGEST_FIRST = (
 )
 
 
+# the session fixtures below: each is computed once per worker, so their tests (in several
+# files) share one worker unless a group above already places them
+PAPER_RUNS = {"fig2_result", "fig2_summary", "fig3_result", "fig4_result", "eq18_result"}
+
+
 def pytest_collection_modifyitems(config, items):
     for item in items:
         name = item.path.name
+        grouped = False
         for (file, fixture), group in XDIST_GROUPS.items():
             if name == file and (fixture is None or fixture in item.fixturenames):
                 item.add_marker(pytest.mark.xdist_group(group))
+                grouped = True
+        if not grouped and PAPER_RUNS & set(item.fixturenames):
+            item.add_marker(pytest.mark.xdist_group("paper-runs"))
     rank = {f: i for i, f in enumerate(LONGEST_FIRST)}
     items.sort(key=lambda it: rank.get(it.path.name, len(rank)))  # stable within a file
 
