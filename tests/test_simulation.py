@@ -193,6 +193,29 @@ def test_segmented_run_takes_the_same_steps_bit_for_bit(to_30km):
         assert int(many.stats[k]) == int(one.stats[k])
 
 
+def test_a_segmented_run_traces_and_compiles_one_segment_program(to_30km, monkeypatch):
+    """Every segment of `simulate` runs the same program: the first segment's carry held
+    a Python bool (the step-size controller's init) where later ones hold a traced one,
+    and each `simulate` traced and compiled its segment program twice (seen in the
+    compile log of a warm `tether-jax simulate fig4`: two `_run_segment` cache keys)."""
+    import jax
+
+    from tether_jax.solve import _simulate
+
+    jax.clear_caches()  # no program of an earlier test reused
+    calls = []
+    real = _simulate._segment
+
+    def counting(*args):
+        calls.append(1)
+        return real(*args)
+
+    monkeypatch.setattr(_simulate, "_segment", counting)
+    r = tj.simulate(to_30km, tj.get_scenario("fig2"), segment_steps=150, **SEGMENT_RUN)
+    assert int(r.stats["num_steps"]) > 5 * 150  # ~6 segments
+    assert len(calls) == 1
+
+
 def test_max_steps_counts_whole_segments(to_30km):
     sc = tj.get_scenario("fig2")
     r = tj.simulate(to_30km, sc, max_steps=300, segment_steps=150, **SEGMENT_RUN)

@@ -233,7 +233,9 @@ def _start(sys: System, y0, t0, t1, cfg: SolverConfig) -> Carry:
         t=t0,
         y=y0,
         dt=cstate[1],
-        controller_state=cstate[0],
+        # as arrays: the controller's init holds a Python bool where a finished segment
+        # holds a traced one, and `simulate` compiled its segment program twice
+        controller_state=jax.tree.map(jnp.asarray, cstate[0]),
         solver_state=solver.init(term, t0, tnext, y0, sys),
         made_jump=jnp.asarray(False),
         num_steps=zero,
