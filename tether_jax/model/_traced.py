@@ -1,10 +1,11 @@
 """`traced_once`: a model function traced once per program and argument signature.
 
-A solver step evaluates the vector field from its stages, its error estimate, the
-monitors, the event conditions and their root find, and the output grid (9 to 18 calls
-in one Fig. 2 or Fig. 4 solve), and each Python trace of the acceleration solve takes
-~0.7 s.  `jax.jit(..., inline=True)` keeps the traced jaxpr in JAX's cache and inlines it
-at every call: the emitted program is the one without the decorator (so compile time
+A solve evaluates the model from the solver's stages, its error estimate, the monitors,
+the event conditions and their root find, and the output grid: the full model's vector
+field ran 9 times while one Fig. 4 solve was traced, the quasi-static slow solve 21 times
+in a Fig. 2 solve, each Python trace of an acceleration solve ~0.7 s.
+`jax.jit(..., inline=True)` keeps the traced jaxpr in JAX's cache and inlines it at every
+call: the emitted program is the one without the decorator (so compile time
 and results are unchanged), only the Python tracing is done once.  A plain nested jit
 would also cache the trace, but it lowers to function calls that lengthen XLA's compile
 (measured: +20 % on the quasi-static Fig. 2 solve); docs/performance.md, "Tracing".
