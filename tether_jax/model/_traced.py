@@ -5,8 +5,9 @@ the event conditions and their root find, and the output grid: the full model's 
 field ran 9 times while one Fig. 4 solve was traced, the quasi-static slow solve 21 times
 in a Fig. 2 solve, each Python trace of an acceleration solve ~0.7 s.
 `jax.jit(..., inline=True)` keeps the traced jaxpr in JAX's cache and inlines it at every
-call: the emitted program is the one without the decorator (so compile time
-and results are unchanged), only the Python tracing is done once.  A plain nested jit
+call: the emitted program is the computation without the decorator, with no function
+calls (XLA's compile time unchanged within noise; the reproduced report byte-identical),
+only the Python tracing is done once.  A plain nested jit
 would also cache the trace, but it lowers to function calls that lengthen XLA's compile
 (measured: +20 % on the quasi-static Fig. 2 solve); docs/performance.md, "Tracing".
 """
