@@ -150,8 +150,10 @@ def eq18_result(paper):
 
 # ---- where the suite's time goes (opt-in) -----------------------------------------------
 # TETHER_JAX_TEST_TIMINGS=FOLDER writes, per test process, a JSON line per test with the
-# seconds JAX spent tracing, lowering and compiling (and loading from the persistent
-# cache) during it; benchmarks/suite_time.py runs the suite with it and sums them.
+# seconds of JAX's trace, lowering and compile events during it (compile includes loading
+# from the persistent cache; a nested jit's trace is also counted in its enclosing one, so
+# the trace seconds can exceed the wall time).  Only this process's JAX work: notebook
+# kernels and CLI subprocesses show as wall time.
 _TIMINGS = os.environ.get("TETHER_JAX_TEST_TIMINGS")
 _compile_seconds: dict = {}
 
