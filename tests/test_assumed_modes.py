@@ -94,7 +94,8 @@ def test_quadrature_rule_is_converged(modes):
     """The rule's N nodes against 2 N: energies equal to rounding (elastic amplitudes
     0.1, so that the quartic (U_xi^2 + W_xi^2)^2 part of eps^2 matters).  Measured:
     below 1e-14 relative with NumPy 2 / jax 0.10, 1.2e-14 to 1.4e-14 with NumPy 1.26.4 /
-    jax 0.6.2 (the oldest supported); an under-resolved rule errs by orders more."""
+    jax 0.6.2 (the oldest supported then; jax 0.7.2 / NumPy 2.0.2 now, where the suite
+    passes); an under-resolved rule errs by orders more."""
     rng = np.random.default_rng(1)
     N2 = 2 * modes.quadrature_nodes
     for _ in range(3):

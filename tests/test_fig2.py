@@ -73,6 +73,5 @@ def test_impulse(fig2_result, fig2_summary):
     h = _h(fig2_result)
     below = h["L"] < L_T
     y, t = np.abs(h["T_c"][below]), h["t"][below]
-    # the trapezoid rule written out (np.trapezoid is NumPy >= 2; the oldest supported is 1.26)
-    Tc_impulse = float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t)))
+    Tc_impulse = float(np.trapezoid(y, t))  # NumPy >= 2 (the lower bound is 2.0.2)
     assert Tc_impulse == pytest.approx(floor_impulse, rel=0.10)
