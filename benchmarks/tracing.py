@@ -30,14 +30,14 @@ import equinox as eqx
 import tether_jax as tj
 from tether_jax.model import _full, _quasi_static
 from tether_jax.solve import SolverConfig, solve
-from tether_jax.solve._simulate import _float_leaves_as_arrays
+from tether_jax.solve import float_leaves_as_arrays
 
 name, longitudinal, untraced = sys.argv[1], sys.argv[2], sys.argv[3] == "1"
 if untraced:  # the model functions as they were before traced_once
     _full.vector_field_and_thrusts = _full.vector_field_and_thrusts.__wrapped__
     _quasi_static._evaluate = _quasi_static._evaluate.__wrapped__
 options = tj.ModelOptions(longitudinal=longitudinal)
-args = _float_leaves_as_arrays(
+args = float_leaves_as_arrays(
     tj.paper_params(), tj.get_scenario(name, options=options), SolverConfig()
 )
 t = time.perf_counter()

@@ -10,8 +10,7 @@ import pytest
 
 import tether_jax as tj
 from tether_jax import _runtime
-from tether_jax.solve import SolverConfig, solve
-from tether_jax.solve._simulate import _float_leaves_as_arrays
+from tether_jax.solve import SolverConfig, float_leaves_as_arrays, solve
 
 CALLBACK = re.compile(r"callback", re.IGNORECASE)
 
@@ -59,7 +58,7 @@ def test_compiled_solves_carry_no_host_callbacks(name, longitudinal):
     if os.environ.get("EQX_ON_ERROR", "nan") != "nan":
         pytest.skip("EQX_ON_ERROR set by the user: equinox's checks are callbacks then")
     options = tj.ModelOptions(longitudinal=longitudinal)
-    args = _float_leaves_as_arrays(
+    args = float_leaves_as_arrays(
         tj.paper_params(), tj.get_scenario(name, options=options), SolverConfig()
     )
     single = eqx.filter_jit(solve).lower(*args).as_text()
@@ -116,7 +115,7 @@ def test_the_model_is_traced_once_per_program(monkeypatch, name, longitudinal, m
         counting(_full, "_solve_qdd")
     jax.clear_caches()  # no trace of an earlier test reused
     options = tj.ModelOptions(longitudinal=longitudinal)
-    args = _float_leaves_as_arrays(
+    args = float_leaves_as_arrays(
         tj.paper_params(), tj.get_scenario(name, options=options), SolverConfig()
     )
     eqx.filter_make_jaxpr(solve)(*args)

@@ -46,6 +46,7 @@ from ._equations import (
     strain_field,
     strain_forces,
 )
+from ._feedforward import THRUST_ROWS, ThrustHistory, uniform_history
 from ._full import FullModel
 from ._linalg import (
     ARROW_ROWS,
@@ -163,6 +164,8 @@ __all__ = [
     "System",
     "THRUSTERS",
     "TIME",
+    "THRUST_ROWS",
+    "ThrustHistory",
     "ThrustLimit",
     "acceleration_residual",
     "aerodynamic_forces",
@@ -222,6 +225,7 @@ __all__ = [
     "tau_theta",
     "tether_frame",
     "thrusts",
+    "uniform_history",
     "unpack",
     "validate_params",
     "validate_tree",

@@ -15,6 +15,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax.numpy as jnp
 
+from ._feedforward import ThrustHistory
 from ._params import K_CONST
 from .measurements import SensorNoise
 
@@ -239,6 +240,9 @@ class Control(eqx.Module):
             paper); a positive width w [m] replaces that step by the logistic
             1 / (1 + exp((L - L_on) / w)), so that the loss is differentiable in L_on and
             across the switch (gradient-based tuning).  Static.
+        feedforward: a `ThrustHistory` added to the feedback thrusts before saturation
+            and the switch-on (open-loop thrust; `tether_jax.optimal`), or None (the
+            paper's laws alone).
 
     Raises:
         ValueError: gate_width is neither None nor > 0.
@@ -250,6 +254,7 @@ class Control(eqx.Module):
     measured: bool = eqx.field(static=True, default=False)
     noise: SensorNoise | None = None
     gate_width: float | None = eqx.field(static=True, default=None)
+    feedforward: ThrustHistory | None = None
 
     def __check_init__(self):
         if self.gate_width is not None and not self.gate_width > 0:

@@ -66,7 +66,8 @@ def context(sys: System, theta, q, qd, eta) -> Context:
 
 
 def raw_thrusts(sys: System, theta, q, qd, ctx: Context):
-    """The thrusts of Eqs. 13, 15, 16 before saturation and gating.
+    """The thrusts of Eqs. 13, 15, 16 (plus `Control.feedforward`, if any) before
+    saturation and gating.
 
     Args:
         sys: the `System`.
@@ -83,7 +84,10 @@ def raw_thrusts(sys: System, theta, q, qd, ctx: Context):
         q, qd = measured_state(q, qd, ctx.L, ctx.eta_p, theta, ctl.noise)
     omega_c = jnp.sqrt(ctx.nd.omega_c2)
     T_nd = nondimensional_thrusts(ctl.gains, q, qd, ctx.eta_p, ctx.nd.nu, omega_c, ctx.L)
-    return T_nd * ctx.scale
+    T = T_nd * ctx.scale
+    if ctl.feedforward is not None:  # open-loop thrust on top (`_feedforward.py`)
+        T = T + ctl.feedforward(jnp.log(ctx.L / sys.params.L_initial))
+    return T
 
 
 def apply_limit(sys: System, ctx: Context, T):

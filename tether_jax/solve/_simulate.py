@@ -618,7 +618,7 @@ def simulate(
     _check_unbatched(params, scenario)
     validate_tree((params, scenario))
     progress, cfg = cfg.progress, dataclasses.replace(cfg, progress=False)  # host-side only
-    params, scenario, cfg = _float_leaves_as_arrays(params, scenario, cfg)
+    params, scenario, cfg = float_leaves_as_arrays(params, scenario, cfg)
     bar = RetrievalProgress(
         scenario.name, float(params.L_initial), float(params.L_final), enabled=progress
     )
@@ -713,7 +713,7 @@ def simulate_batch(
         )
     validate_tree((params, scenario))
     cfg = dataclasses.replace(cfg, progress=False)
-    params, scenario, cfg = _float_leaves_as_arrays(params, scenario, cfg)
+    params, scenario, cfg = float_leaves_as_arrays(params, scenario, cfg)
     p_axis = 0 if batch_params else None
     s_axis = 0 if batch_scenario else None
     fn = _batched(p_axis, s_axis)
@@ -784,9 +784,18 @@ def _batched(p_axis, s_axis):
 _BATCHED: dict = {}
 
 
-def _float_leaves_as_arrays(*trees):
-    """Python-float leaves -> float64 arrays: `eqx.filter_jit` treats Python floats as
-    static, so without this every new parameter value, gain or tolerance recompiles."""
+def float_leaves_as_arrays(*trees):
+    """Python-float leaves -> float64 arrays.
+
+    `eqx.filter_jit` treats Python floats as static, so without this every new parameter
+    value, gain or tolerance recompiles.
+
+    Args:
+        *trees: pytrees.
+
+    Returns:
+        The tuple of the trees with every Python-float leaf a float64 array.
+    """
 
     def conv(x):
         return jnp.asarray(x, dtype=jnp.float64) if isinstance(x, float) else x
