@@ -174,3 +174,21 @@ def test_sweep_command_splits_the_cpu_before_jax_starts(tmp_path):
         )
         assert r.returncode == 0, r.stderr[-2000:]
         assert int(r.stdout.split()[-1]) == expect
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["optimal", "fig9"], "unknown scenario 'fig9'"),
+        (["optimal", "fig2", "--starts", "paper,best"], "takes some of paper,zero,random"),
+        (["optimal", "fig2", "--grids", "12,1"], "at least 2 knots"),
+        (["optimal", "fig2", "--knots", "0"], "--knots"),
+        (["optimal-report", "no-such-study.json"], "no such study file"),
+    ],
+)
+def test_optimal_bad_input_is_one_line_and_exit_2_before_any_compute(capsys, argv, message):
+    from tether_jax.cli import main
+
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err

@@ -14,7 +14,8 @@
   a Dask cluster.  Python ones are still compiled (syntax checked).
 * docs/api.md names every public name of the package's top level and of the modules of
   `API_MODULES` (`model`, `model.linear`, `solve`, `sweep`, `sweep.store`,
-  `sweep.report`, `sweep.cluster`, `tuning`, `reliability`, `reports.reproduction`, `plots`, `io`,
+  `sweep.report`, `sweep.cluster`, `tuning`, `optimal`, `reliability`,
+  `reports.reproduction`, `plots`, `io`,
   `progress`): for a module with `__all__`, every name in it (functions, classes and
   constants alike: a package's names live in its private submodules); otherwise every
   function and class defined in the module itself.  docs/cli.md names every command and
@@ -45,6 +46,7 @@ API_MODULES = (
     "sweep.report",
     "sweep.cluster",
     "tuning",
+    "optimal",
     "reliability",
     "reports.reproduction",
     "plots",

@@ -1,6 +1,6 @@
 """The package's layers, read from its imports (docs/architecture.md).
 
-    model -> solve -> sweep -> tuning -> reports -> cli
+    model -> solve -> sweep -> tuning -> optimal -> reliability -> reports -> cli
 
 Each layer imports only from layers before it; `io`, `plots` and `progress` are leaves
 that any layer but `model` may use; nothing imports the CLI; no module imports a private
@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1] / "tether_jax"
-LAYERS = ("model", "solve", "sweep", "tuning", "reliability", "reports", "cli")
+LAYERS = ("model", "solve", "sweep", "tuning", "optimal", "reliability", "reports", "cli")
 LEAVES = ("io", "plots", "progress", "version")
 OUTSIDE = ("__init__", "_runtime", "_deprecated")
 

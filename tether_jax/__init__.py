@@ -4,7 +4,8 @@ the paper's nonlinear model A1-A8).  SI units at every public boundary; float64.
 
 Layers (docs/architecture.md), each importing only from the ones before it:
 `model` (physics) -> `solve` (diffrax) -> `sweep` (Monte Carlo) -> `tuning` (gradients)
--> `reports` (generated documents) -> `cli`; `io`, `plots` and `progress` are leaves.
+-> `optimal` (optimal open-loop thrust) -> `reliability` (rare failures) -> `reports`
+(generated documents) -> `cli`; `io`, `plots` and `progress` are leaves.
 """
 
 from . import _runtime

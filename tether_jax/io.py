@@ -80,6 +80,32 @@ def write_json(obj, path) -> Path:
     return write_bytes_atomic(path, (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode())
 
 
+def read_checkpoint_json(path, fmt: str, what: str) -> dict:
+    """Read a JSON checkpoint and check its "format" tag.
+
+    Args:
+        path: the checkpoint file.
+        fmt: the expected "format" value (e.g. "tether-jax-tune/1").
+        what: the kind of checkpoint, for the messages (e.g. "tuning").
+
+    Returns:
+        The checkpoint's dict.
+
+    Raises:
+        ValueError: the file is missing, unreadable or not a checkpoint of that format.
+    """
+    path = Path(path)
+    try:
+        state = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"{path}: no such checkpoint") from None
+    except (OSError, json.JSONDecodeError) as e:
+        raise ValueError(f"{path}: unreadable checkpoint: {e}") from None
+    if not isinstance(state, dict) or state.get("format") != fmt:
+        raise ValueError(f"{path}: not a tether-jax {what} checkpoint")
+    return state
+
+
 def write_history_csv(history: dict, path, units: dict[str, str]) -> Path:
     """Write the rows of the saved grid that the retrieval reached as CSV.
 

@@ -254,3 +254,21 @@ class CountProgress:
             file=self.stream,
             flush=True,
         )
+
+
+def iteration_reporter(progress, format_entry):
+    """What an optimization loop calls with each iteration's entry (a dict).
+
+    Args:
+        progress: True (one line per iteration to standard error), False (nothing), or a
+            callable given each entry.
+        format_entry: entry -> the line (True only).
+
+    Returns:
+        The callable.
+    """
+    if callable(progress):
+        return progress
+    if not progress:
+        return lambda e: None
+    return lambda e: print(format_entry(e), file=sys.stderr, flush=True)

@@ -1,7 +1,7 @@
 """Command-line interface: `tether-jax simulate | modes | reproduce | sweep | report | ...`.
 
-The verbs: simulate, modes, reproduce, sweep, report, tune, tune-report, reliability and
-reliability-report (`tether-jax --help`).
+The verbs: simulate, modes, reproduce, sweep, report, tune, tune-report, reliability,
+reliability-report, optimal and optimal-report (`tether-jax --help`).
 
 Bad input (unknown scenario, lengths outside (0, L_initial], malformed numbers) ends
 with a one-line error on stderr and exit code 2; never a traceback.
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import sys
 
-from . import _reliability, _simulate, _sweep, _tune
+from . import _optimal, _reliability, _simulate, _sweep, _tune
 from ._args import CLIError, Parser
 
 
@@ -20,8 +20,8 @@ def build_parser() -> Parser:
 
     Returns:
         The `Parser` with the subcommands `simulate`, `modes`, `reproduce`, `sweep`,
-        `report`, `tune`, `tune-report`, `reliability` and `reliability-report`, each
-        with its handler as `func`.
+        `report`, `tune`, `tune-report`, `reliability`, `reliability-report`, `optimal`
+        and `optimal-report`, each with its handler as `func`.
     """
     p = Parser(prog="tether-jax", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True, parser_class=Parser)
@@ -29,6 +29,7 @@ def build_parser() -> Parser:
     _sweep.add_commands(sub)
     _tune.add_commands(sub)
     _reliability.add_commands(sub)
+    _optimal.add_commands(sub)
     return p
 
 

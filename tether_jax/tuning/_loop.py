@@ -17,7 +17,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..io import write_json
+from ..io import read_checkpoint_json, write_json
+from ..progress import iteration_reporter
 from ..sweep import SweepSpec, base_inputs, load_spec
 from ._batch import HOLDOUT_OFFSET, case_batch, loss_only, value_and_grad
 from ._objective import TERMS, Objective, validate_objective
@@ -210,16 +211,7 @@ def read_checkpoint(path) -> dict:
     Raises:
         ValueError: the file is missing, unreadable or not a tuning checkpoint.
     """
-    path = Path(path)
-    try:
-        state = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"{path}: no such checkpoint") from None
-    except (OSError, json.JSONDecodeError) as e:
-        raise ValueError(f"{path}: unreadable checkpoint: {e}") from None
-    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path}: not a tether-jax tuning checkpoint")
-    return state
+    return read_checkpoint_json(path, CHECKPOINT_FORMAT, "tuning")
 
 
 def _load_spec(spec):
@@ -364,7 +356,7 @@ def tune(
             f"{path}: checkpoint exists; pass resume=True (--resume) to "
             f"continue it or choose another path"
         )
-    report = _reporter(progress, iterations)
+    report = iteration_reporter(progress, lambda e: _format_entry(e, iterations))
     for k in range(start, iterations + 1):
         t0 = time.perf_counter()
         last = k == iterations
@@ -412,13 +404,3 @@ def tune(
         checkpoint=path,
         settings=settings,
     )
-
-
-def _reporter(progress, total):
-    if callable(progress):
-        return progress
-    if not progress:
-        return lambda e: None
-    import sys
-
-    return lambda e: print(_format_entry(e, total), file=sys.stderr, flush=True)
