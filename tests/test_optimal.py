@@ -105,6 +105,7 @@ def _hand_problem():
         reference_end=ref_end,
         reference_q_end=q_end,
         reference_impulse_Ns=1000.0,
+        end_margin=0.0,
     )
     return p, prob, ref_end
 
@@ -115,6 +116,16 @@ def test_problem_bounds_rates_and_constraints_against_hand_values():
     assert b["gamma_rad"] == pytest.approx(math.radians(0.05), rel=1e-15)
     for n in ("alpha_rad", "alpha_rate", "gamma_rate", "A_amplitude", "B_amplitude"):
         assert b[n] == ref[n]
+    # the default aims 1 % inside the required bounds
+    inner = op.problem(
+        p,
+        tj.get_scenario("fig2"),
+        n_knots=5,
+        reference_end=ref,
+        reference_q_end=np.asarray(prob.scenario.q0) * 0 + np.eye(8)[6] * 4e-5,
+        reference_impulse_Ns=1000.0,
+    )
+    np.testing.assert_allclose(np.asarray(inner.bounds), 0.99 * np.asarray(prob.bounds), rtol=1e-15)
     # omega_i = i pi Omega sqrt(C1), Omega^2 = EA / (rho_t L^2 omega^2) on a circular orbit
     Omega = math.sqrt(float(p.EA) / (float(p.rho_t) * 50e3**2 * float(p.orbit_rate) ** 2))
     w1 = math.pi * Omega * math.sqrt(4e-5)
@@ -291,6 +302,9 @@ def _synthetic_study():
         "end": end,
         "met": met,
         "impulse_ratio_to_reference": 0.9,
+        "iterations": 1,
+        "best_iteration": 0,
+        "seconds": 2.0,
         "history": [
             {
                 "iteration": 0,
@@ -347,3 +361,38 @@ def test_requirements_and_the_report_from_a_hand_made_study(tmp_path):
     assert "| open loop, zero-4 |" in text and "no: gamma_rate" in text
     assert (tmp_path / "docs" / "fig" / "fig2-50000m" / "thrusts.png").stat().st_size > 1000
     assert "](fig/fig2-50000m/thrusts.png)" in text
+
+
+def test_knots_uniform_in_time_against_a_hand_schedule():
+    """L = L_i exp(-t^2 / 1e6): s = t^2 / 1e6, so knots at equal times t_k = k T / (n-1)
+    sit at s_k = t_k^2 / 1e6 (the saved points are dense enough for the linear
+    interpolation to be within 1e-4)."""
+    import types
+
+    p = dataclasses.replace(tj.paper_params(), L_final=100e3 * math.exp(-4.0))
+    t = np.linspace(0.0, 2000.0, 4001)
+    L = 100e3 * np.exp(-(t**2) / 1e6)
+    run = types.SimpleNamespace(history={"t": np.append(t, np.nan), "L": np.append(L, np.nan)})
+    knots = op.knots_uniform_in_time(run, p, 5)
+    np.testing.assert_allclose(knots, [0.0, 0.25, 1.0, 2.25, 4.0], atol=1e-4)
+    assert knots[0] == 0.0 and knots[-1] == pytest.approx(4.0, rel=1e-12)
+
+
+def test_committed_report_is_what_the_committed_studies_render():
+    """docs/optimal.md equals `optimal-report`'s rendering of docs/figures/optimal/*/study.json
+    and benchmarks/results/optimal.json (no stale page after a study or a code change)."""
+    import json
+    from pathlib import Path
+
+    from tether_jax.reports.optimal_doc import render
+
+    root = Path(__file__).resolve().parents[1]
+    figures = root / "docs" / "figures" / "optimal"
+    studies = [json.loads(p.read_text()) for p in sorted(figures.glob("*/study.json"))]
+    assert studies, "no committed optimal-thrust study"
+    report = root / "docs" / "optimal.md"
+    text = render(studies, report, figures, root / "benchmarks" / "results" / "optimal.json")
+    assert report.read_text() == text, "run `tether-jax optimal-report` and commit"
+    for st in studies:  # every study has a run meeting every requirement below the paper
+        best = next(r for r in st["runs"] if r["label"] == st["best"])
+        assert best["met"]["all"] and best["impulse_ratio_to_reference"] < 1.0

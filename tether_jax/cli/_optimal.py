@@ -70,6 +70,7 @@ def cmd_optimal(args) -> int:
         L_final_m=args.length_final,
         longitudinal=args.longitudinal,
         n_knots=args.knots,
+        grid=args.grid,
         starts=args.starts,
         grids=args.grids,
         seed=args.seed,
@@ -87,6 +88,7 @@ def cmd_optimal(args) -> int:
     out = Path(args.out) if args.out else None
     if out is None:
         suffix = "" if args.length_final is None else f"-{args.length_final:.0f}m"
+        suffix += "" if args.grid == "s" else f"-{args.grid}"
         out = Path("out") / "optimal" / f"{args.scenario}{suffix}"
     study = optimal.run_study(settings, out=out, resume=args.resume, progress=args.progress)
     ref = study["reference"]["summary"]["impulse_total_Ns"]
@@ -119,7 +121,12 @@ def cmd_optimal_report(args) -> int:
             raise CLIError(f"{p}: no such study file")
         if json.loads(Path(p).read_text()).get("format") != optimal.STUDY_FORMAT:
             raise CLIError(f"{p}: not a tether-jax optimal-thrust study")
-    path = write_report([Path(p) for p in args.studies], Path(args.out), Path(args.figures))
+    path = write_report(
+        [Path(p) for p in args.studies],
+        Path(args.out),
+        Path(args.figures),
+        Path(args.benchmark) if args.benchmark else None,
+    )
     print(f"wrote {path}", file=sys.stderr)
     return 0
 
@@ -143,6 +150,12 @@ def add_commands(subparsers) -> None:
     )
     p.add_argument("--longitudinal", choices=("full", "quasi_static"), default="full")
     p.add_argument("--knots", type=positive_int, default=24, help="knots per thruster")
+    p.add_argument(
+        "--grid",
+        choices=optimal.GRIDS,
+        default="s",
+        help="knots uniform in s = ln(L_i/L) or in the paper run's time",
+    )
     p.add_argument(
         "--starts", type=_starts, default=optimal.STARTS, help="comma-separated: paper,zero,random"
     )
@@ -171,4 +184,9 @@ def add_commands(subparsers) -> None:
     r.add_argument("studies", nargs="*", help="study.json files (none: re-render the page)")
     r.add_argument("--out", default="docs/optimal.md")
     r.add_argument("--figures", default="docs/figures/optimal")
+    r.add_argument(
+        "--benchmark",
+        default="benchmarks/results/optimal.json",
+        help="the cost benchmark's results, rendered if the file exists ('' for none)",
+    )
     r.set_defaults(func=cmd_optimal_report)

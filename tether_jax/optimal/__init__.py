@@ -43,6 +43,7 @@ from ._problem import (
     end_values,
     evaluate,
     history_on_knots,
+    knots_uniform_in_time,
     lagrangian_value,
     mode_rates,
     open_loop_scenario,
@@ -53,6 +54,7 @@ from ._problem import (
 )
 from ._study import (
     FLOOR_N,
+    GRIDS,
     STARTS,
     STUDY_FORMAT,
     StudySettings,
@@ -71,6 +73,7 @@ __all__ = [
     "END_UNITS",
     "FEASIBILITY_TOL",
     "FLOOR_N",
+    "GRIDS",
     "OptimalResult",
     "OptimalSettings",
     "Problem",
@@ -84,6 +87,7 @@ __all__ = [
     "evaluate",
     "feasible_fraction",
     "history_on_knots",
+    "knots_uniform_in_time",
     "lagrangian_value",
     "mode_rates",
     "open_loop_scenario",

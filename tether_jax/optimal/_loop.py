@@ -24,7 +24,7 @@ from ._problem import CONSTRAINTS, Problem, augmented_lagrangian, update_multipl
 CHECKPOINT_FORMAT = "tether-jax-optimal/1"
 
 
-FEASIBILITY_TOL = 1e-3  # max(c) <= this counts as feasible inside the loop
+FEASIBILITY_TOL = 0.0  # max(c) <= this counts as feasible inside the loop
 
 
 @dataclasses.dataclass(frozen=True)

@@ -16,9 +16,9 @@ from ..model import (
     Control,
     Params,
     Scenario,
+    ThrustHistory,
     ThrustLimit,
     nd_groups_at_length,
-    uniform_history,
     unpack,
 )
 from ..model.linear import zero_gains
@@ -133,7 +133,8 @@ class Problem(eqx.Module):
         objective: the tuning `Objective` whose impulse smoothing and tension integral the
             loss uses (its tension floor is the required floor plus `tension_margin`).
         config: the `GradConfig` of the differentiable solve.
-        bounds: (len(END_NAMES),) the end-state bounds, in the order of `END_NAMES`.
+        bounds: (len(END_NAMES),) the end-state bounds the loss uses, in the order of
+            `END_NAMES` (the required ones times 1 - end_margin).
         mode_rates: (2,) the transverse frequencies of `end_values` [rad/rad].
         impulse_scale: the impulse [N s] that scales the objective (the reference's).
         tension_eps: the allowed log1p(int (e^{z0} + e^{z1}) dtheta / W) (`constraints`).
@@ -170,31 +171,59 @@ class Problem(eqx.Module):
         return eqx.tree_at(lambda s: s.control.feedforward.values, self.scenario, values)
 
 
-def open_loop_scenario(scenario: Scenario, s_final: float, n_knots: int, *, feedback: bool):
-    """The scenario with a zero `ThrustHistory` on n uniform knots in s = ln(L_i / L).
+def open_loop_scenario(scenario: Scenario, s_knots, *, feedback: bool):
+    """The scenario with a zero `ThrustHistory` on the given knots in s = ln(L_i / L).
 
     Args:
         scenario: the scenario (its schedule, initial state and options are kept).
-        s_final: ln(L_i / L_final).
-        n_knots: knots per thruster.
+        s_knots: (n,) strictly increasing knots.
         feedback: keep the scenario's gains (feedforward plus feedback) or zero them
             (open loop: the history is the whole thrust).
 
     Returns:
-        The `Scenario`: thrusters fire over the whole retrieval (the default L_on, 1e12 m), with the
-        paper's hard clip.
+        The `Scenario`: thrusters fire over the whole retrieval (the default L_on,
+        1e12 m), with the paper's hard clip.
     """
     ctl = scenario.control
     gains = ctl.gains if feedback else zero_gains()
+    knots = jnp.asarray(s_knots, float)
     control = dataclasses.replace(
         ctl,
         gains=gains,
         L_on=Control.__dataclass_fields__["L_on"].default,  # 1e12 m: always
         limit=ThrustLimit(),
         gate_width=None,
-        feedforward=uniform_history(s_final, n_knots),
+        feedforward=ThrustHistory(knots, jnp.zeros((3, knots.shape[0]))),
     )
     return eqx.tree_at(lambda s: s.control, scenario, control)
+
+
+def knots_uniform_in_time(result, params: Params, n_knots: int) -> np.ndarray:
+    """n knots in s at equal steps of the time of a run (its first and last length).
+
+    Where the schedule reels in fast (the Eq. 17 phase of Fig. 4), knots uniform in s
+    are far apart in time; these place the resolution where the thrust acts for longest.
+
+    Args:
+        result: a `Result` of `simulate` reaching L_final (its history: t and L).
+        params: its parameters (L_initial, L_final).
+        n_knots: the knots (>= 2).
+
+    Returns:
+        (n_knots,) strictly increasing knots from 0 to ln(L_i / L_final).
+    """
+    h = result.history
+    L = np.asarray(h["L"], float)
+    ok = np.isfinite(L)
+    t = np.asarray(h["t"], float)[ok]
+    s = np.log(float(params.L_initial) / L[ok])
+    s_final = float(np.log(float(params.L_initial) / float(params.L_final)))
+    s = np.maximum.accumulate(s)  # monotone in time (a retrieval: L decreases)
+    knots = np.interp(np.linspace(t[0], t[-1], n_knots), t, s)
+    knots[0], knots[-1] = 0.0, s_final
+    for i in range(1, n_knots):  # strictly increasing (flat stretches of the schedule)
+        knots[i] = max(knots[i], knots[i - 1] + 1e-9 * s_final)
+    return knots
 
 
 def problem(
@@ -214,6 +243,8 @@ def problem(
     atol: float = 1e-8,
     checkpoints: int | None = 100,
     feedback: bool = False,
+    s_knots=None,
+    end_margin: float = 0.01,
 ) -> Problem:
     """Build a `Problem` (validated here, at the Python boundary).
 
@@ -238,6 +269,12 @@ def problem(
         atol: its absolute tolerance.
         checkpoints: of the checkpointed adjoint (None: diffrax's default).
         feedback: keep the scenario's gains (feedforward plus feedback).
+        end_margin: the loss's end bounds are (1 - end_margin) x the required ones (in
+            [0, 1)): the optimizer aims inside them, so that the exact re-simulation
+            (another solver, in theta) meets the required ones.
+        s_knots: the knots in s = ln(L_i / L) (None: n_knots uniform from 0 to
+            ln(L_i / L_final); e.g. `knots_uniform_in_time`); their count overrides
+            n_knots.
 
     Returns:
         The `Problem`.
@@ -253,11 +290,14 @@ def problem(
         raise ValueError(f"tension_margin_N must be >= 0, got {tension_margin_N!r}")
     if not tension_eps > 0:
         raise ValueError(f"tension_eps must be > 0, got {tension_eps!r}")
+    if not 0 <= end_margin < 1:
+        raise ValueError(f"end_margin must be in [0, 1), got {end_margin!r}")
     missing = [n for n in END_NAMES if n not in reference_end]
     if missing:
         raise ValueError(f"reference_end lacks {', '.join(missing)}")
     s_final = float(np.log(float(params.L_initial) / float(params.L_final)))
-    sc = open_loop_scenario(scenario, s_final, n_knots, feedback=feedback)
+    knots = np.linspace(0.0, s_final, n_knots) if s_knots is None else np.asarray(s_knots, float)
+    sc = open_loop_scenario(scenario, knots, feedback=feedback)
     objective = Objective(
         tension_floor=floor_N + tension_margin_N,
         tension_temperature=tension_temperature_N,
@@ -275,7 +315,7 @@ def problem(
         scenario=sc,
         objective=objective,
         config=config,
-        bounds=jnp.asarray([b[n] for n in END_NAMES]),
+        bounds=(1.0 - end_margin) * jnp.asarray([b[n] for n in END_NAMES]),
         mode_rates=jnp.asarray(mode_rates(params, reference_q_end)),
         impulse_scale=jnp.asarray(float(reference_impulse_Ns)),
         tension_eps=jnp.asarray(float(tension_eps)),

@@ -17,9 +17,20 @@ from ..model import ModelOptions, get_scenario, paper_params
 from ..solve import Status
 from ..sweep import resolve_field
 from ._loop import OptimalSettings, optimize
-from ._problem import END_NAMES, history_on_knots, problem, reference_run, resimulate
+from ._problem import (
+    END_NAMES,
+    end_bounds,
+    history_on_knots,
+    knots_uniform_in_time,
+    problem,
+    reference_run,
+    resimulate,
+)
 
 STARTS = ("paper", "zero", "random")
+
+
+GRIDS = ("s", "time")
 
 
 FLOOR_N = 0.2  # the tension floor of docs/tuning.md's requirements [N]
@@ -37,6 +48,8 @@ class StudySettings:
         L_final_m: the last length [m] (None: the paper's 250 m).
         longitudinal: "full" or "quasi_static" (`ModelOptions.longitudinal`).
         n_knots: knots per thruster of the main grid (>= 2).
+        grid: "s" (knots uniform in s = ln(L_i / L)) or "time" (uniform in the
+            reference run's time: `knots_uniform_in_time`).
         starts: the starts on the main grid, each of `STARTS`: the reference's own thrust
             (its cell means on the knots), zero thrust, and the reference's plus Gaussian
             noise of `random_scale_N` (clipped to the box).
@@ -57,6 +70,7 @@ class StudySettings:
     L_final_m: float | None = None
     longitudinal: str = "full"
     n_knots: int = 24
+    grid: str = "s"
     starts: tuple[str, ...] = STARTS
     grids: tuple[int, ...] = (12, 48)
     random_scale_N: float = 0.5
@@ -70,6 +84,8 @@ class StudySettings:
         bad = [s for s in self.starts if s not in STARTS]
         if bad or not self.starts:
             raise ValueError(f"starts must be some of {', '.join(STARTS)}, got {self.starts!r}")
+        if self.grid not in GRIDS:
+            raise ValueError(f"grid must be one of {', '.join(GRIDS)}, got {self.grid!r}")
         if self.n_knots < 2 or any(g < 2 for g in self.grids):
             raise ValueError("every grid needs at least 2 knots")
         if not self.random_scale_N > 0:
@@ -181,8 +197,9 @@ def run_study(
             reference_end=ref_end,
             reference_q_end=q_end,
             reference_impulse_Ns=max(ref_summary["impulse_total_Ns"], 1.0),
+            s_knots=knots_uniform_in_time(ref, p, n_knots) if settings.grid == "time" else None,
         )
-        bounds = {n: float(b) for n, b in zip(END_NAMES, np.asarray(prob.bounds), strict=True)}
+        bounds = end_bounds(ref_end)  # the required ones (the loss aims inside them)
         knots = np.asarray(prob.scenario.control.feedforward.s_knots)
         v0 = start_values(start, ref, p, knots, prob.thrust_limit, rng, settings.random_scale_N)
         t0 = time.perf_counter()
@@ -193,7 +210,12 @@ def run_study(
             settings.optimal,
             checkpoint=ck,
             resume=resume and ck is not None and ck.exists(),
-            identity={"label": label, "scenario": settings.scenario, "L_final": float(p.L_final)},
+            identity={
+                "label": label,
+                "scenario": settings.scenario,
+                "L_final": float(p.L_final),
+                "grid": settings.grid,
+            },
             progress=progress,
         )
         seconds = time.perf_counter() - t0

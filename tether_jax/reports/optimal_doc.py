@@ -22,8 +22,10 @@ _THRUSTERS = (("T_alpha", "T_alpha"), ("T_gamma", "T_gamma"), ("T_c", "T_c"))
 
 
 def study_label(study: dict) -> str:
-    """<scenario>-<L_final in m>, e.g. 'fig2-50000m'."""
-    return f"{study['settings']['scenario']}-{study['L_final_m']:.0f}m"
+    """<scenario>-<L_final in m>[-time], e.g. 'fig2-50000m' ('-time': knots uniform in time)."""
+    grid = study["settings"].get("grid", "s")
+    suffix = "" if grid == "s" else f"-{grid}"
+    return f"{study['settings']['scenario']}-{study['L_final_m']:.0f}m{suffix}"
 
 
 def _fmt(v, spec=".4g") -> str:
@@ -191,11 +193,14 @@ def render_study(study: dict, figures_rel: str) -> str:
     out = [f"## {label}\n"]
     out.append(
         f"Scenario `{s['scenario']}` from 100 km to {study['L_final_m']:.0f} m, the "
-        f"`{s['longitudinal']}` longitudinal model; {len(study['runs'])} runs of "
+        f"`{s['longitudinal']}` longitudinal model, knots uniform in "
+        f"{'time' if s.get('grid', 's') == 'time' else 's = ln(L_i/L)'}; "
+        f"{len(study['runs'])} runs of "
         f"{o['outer']} x {o['inner']} iterations (Adam, learning rate {o['learning_rate']} in "
         f"T / T_max, first penalty {o['penalty']}, |T| smoothing {o['smoothing'][0]} -> "
         f"{o['smoothing'][1]} N). Every row below is the exact re-simulation (`simulate`: "
-        "|T| integrated exactly, the hard clip) of the run's best feasible iterate.\n"
+        "|T| integrated exactly, the hard clip) of the run's least-impulse feasible iterate "
+        "(its last iterate where none was feasible).\n"
     )
     if ok:
         lo, hi = study["impulse_spread_Ns"]
@@ -231,6 +236,23 @@ def render_study(study: dict, figures_rel: str) -> str:
     units = [f"{n} [{END_UNITS[n]}]" for n in END_NAMES]
     out.append("\nThe end state at L_final against its bounds:\n\n")
     out.append(_table(["", *units], _end_rows(study)))
+    out.append("\nCost of each run (its iterations, wall time on the 2-core machine):\n\n")
+    out.append(
+        _table(
+            ["run", "parameters", "iterations", "best iteration", "wall [s]", "s / iteration"],
+            [
+                [
+                    r["label"],
+                    str(3 * r["n_knots"]),
+                    str(r["iterations"]),
+                    str(r["best_iteration"]),
+                    _fmt(r["seconds"], ".0f"),
+                    _fmt(r["seconds"] / max(r["iterations"], 1), ".2f"),
+                ]
+                for r in study["runs"]
+            ],
+        )
+    )
     out.append(
         f"\n![thrust histories]({figures_rel}/thrusts.png)\n\n"
         f"![impulse and violation per iteration]({figures_rel}/runs.png)\n"
@@ -248,10 +270,12 @@ simulator is differentiable, so the thrust histories themselves are optimized, n
 gains of a fixed law.
 
 **Parameterization.** T_alpha, T_gamma and T_c are each a continuous piecewise-linear
-function of s = ln(L_i / L) on n uniform knots from 100 km to L_final
-(`model.ThrustHistory`, added to the feedback thrusts before saturation; here with every
-gain zero, so the history is the whole thrust, firing over the whole retrieval, not only
-below the paper's L_on). The length schedule is the scenario's.
+function of s = ln(L_i / L) on n knots from 100 km to L_final (`model.ThrustHistory`,
+added to the feedback thrusts before saturation; here with every gain zero, so the
+history is the whole thrust, firing over the whole retrieval, not only below the paper's
+L_on). The knots are uniform in s, or uniform in the time of the paper's run
+(`--grid time`): where the schedule reels in fast (Fig. 4's Eq. 17 phase) an s grid is
+coarse in time. The length schedule is the scenario's.
 
 **Problem** (`optimal.problem`): minimize the impulse sum_i int |T_i| dt subject to
 
@@ -264,26 +288,35 @@ below the paper's L_on). The length schedule is the scenario's.
 - at L_final, |alpha - pi|, |gamma|, |alpha'|, |gamma'| and the two transverse
   amplitudes (per plane sqrt(sum_i q_i^2 + (q_i'/omega_i)^2), omega_i = i pi Omega
   sqrt(C1): phase-free) each no larger than the paper's gains leave them, with a floor
-  per quantity (`optimal.END_FLOORS`: 0.05 deg, 1e-3, 1e-5).
+  per quantity (`optimal.END_FLOORS`: 0.05 deg, 1e-3, 1e-5). The loss aims 1 % inside
+  these bounds; the requirement checked on the re-simulation is the bound itself.
 
 **Method** (`optimal.optimize`): the augmented Lagrangian (Rockafellar's form for
 inequalities) minimized by Adam on T / T_max with gradients through the diffrax solve
 (checkpointed adjoint; the acceleration solve by the implicit function theorem); after
 each round the multipliers are updated and the penalty grows when the worst violation did
 not fall to a quarter. The |T| smoothing sqrt(T^2 + delta^2) - delta steps down from
-0.05 N to 1e-3 N; the reported numbers come from the exact re-simulation. Gradient
-checked against central differences (tests/test_optimal.py).
+0.05 N to 1e-3 N. A run's result is its least-impulse iterate with every constraint <= 0;
+every number below is that iterate re-simulated with `simulate` (|T| integrated exactly,
+the hard clip, the default solver in theta). Gradient checked against central
+differences (tests/test_optimal.py).
 
+**Reading the tables.** "requirements met" is checked on the re-simulation: L_final
+reached, minimum tension above 0.2 N, each end quantity within its bound. A feedback row
+that misses an end bound (the tuned gains) is cheaper because it ends the window with a
+larger attitude or vibration, not because it is a better controller for these
+requirements.
 """
 
 
-def render(studies: list[dict], report: Path, figures: Path) -> str:
+def render(studies: list[dict], report: Path, figures: Path, benchmark: Path | None = None) -> str:
     """The whole page.
 
     Args:
         studies: the study dicts.
         report: the Markdown file (for relative figure links).
         figures: the folder holding <label>/ per study.
+        benchmark: benchmarks/results/optimal.json, rendered if it exists (None: not).
 
     Returns:
         Markdown.
@@ -292,17 +325,61 @@ def render(studies: list[dict], report: Path, figures: Path) -> str:
     parts = [HEADER]
     for st in studies:
         parts.append(render_study(st, (rel / study_label(st)).as_posix()))
+    if benchmark is not None and Path(benchmark).is_file():
+        parts.append(render_benchmark(json.loads(Path(benchmark).read_text())))
     parts.append(STATUS)
     return "\n".join(parts)
 
 
+def render_benchmark(bench: dict) -> str:
+    """The cost section from benchmarks/results/optimal.json (`benchmarks/optimal.py`).
+
+    Args:
+        bench: the benchmark's result dict.
+
+    Returns:
+        Markdown.
+    """
+    m = bench.get("machine", {})
+    v = m.get("versions", {})
+    rows = [
+        [
+            f"{r['scenario']} to {r['L_final_m'] / 1e3:g} km",
+            str(r["parameters"]),
+            str(r["steps"]),
+            _fmt(r["forward_s"], ".3f"),
+            _fmt(r["gradient_s"], ".3f"),
+            _fmt(r["ratio"], ".1f"),
+        ]
+        for r in bench["rows"]
+    ]
+    return (
+        "## Cost of an iteration (`benchmarks/optimal.py`)\n\n"
+        f"One forward solve against one gradient of the augmented Lagrangian (what an "
+        f"iteration costs), best of 3 after compilation; {m.get('cpu_model', '?')}, "
+        f"{m.get('cpu_count', '?')} cores, jax {v.get('jax', '?')}, {m.get('date_utc', '?')[:10]}"
+        " (measured while one study ran on the other core).\n\n"
+        + _table(
+            ["window", "parameters", "steps", "forward [s]", "gradient [s]", "gradient / forward"],
+            rows,
+        )
+    )
+
+
 STATUS = """## What is not done yet (issue 15)
 
-- Full retrievals (100 km to 250 m) of Figs. 2 and 4: the studies above are windows. A
-  gradient of one full Fig. 4 retrieval costs ~30 s (benchmarks/results/gradients.json),
-  so 60 iterations per start are ~30 min; Fig. 2 needs the quasi-static model.
-- The tuned gains beside the bound, the feedforward-plus-feedback controller on the 1,000
-  held-out cases, `tether-jax optimal`'s notebook section and the cost benchmark.
+- **Full retrievals** (100 km to 250 m) of Figs. 2 and 4: the studies above are windows.
+  One gradient of a full Fig. 4 retrieval costs ~30 s (benchmarks/results/gradients.json),
+  so the 200 iterations per run used here are ~1.7 h per run; Fig. 2 would need the
+  quasi-static model (the full model takes 174 k steps).
+- **Convergence**: the spread between runs and between grids is the optimizer's, not the
+  problem's: a finer grid represents a coarser grid's history to within its interpolation
+  error, so at convergence it should not do worse, and here it does (Fig. 2: 12 knots
+  8,213 N s, 48 knots 8,727 N s). The numbers are upper bounds on the least impulse
+  after 200 iterations per run, not converged values.
+- **Feedforward plus feedback** on the 1,000 held-out dispersed cases of docs/tuning.md
+  (`problem(..., feedback=True)` keeps the gains, but a law on the deviations from the
+  optimal trajectory and its held-out evaluation are not written).
 """
 
 
@@ -310,7 +387,9 @@ def _relpath(target: Path, start: Path) -> str:
     return os.path.relpath(target, start)
 
 
-def write_report(studies: list[Path], report: Path, figures: Path) -> Path:
+def write_report(
+    studies: list[Path], report: Path, figures: Path, benchmark: Path | None = None
+) -> Path:
     """Copy the studies (if any) into `figures` with their plots, then render `report`
     from every study there.
 
@@ -318,6 +397,7 @@ def write_report(studies: list[Path], report: Path, figures: Path) -> Path:
         studies: study.json files (may be empty: re-render from the copies).
         report: the Markdown file.
         figures: the folder of the per-study copies and plots.
+        benchmark: the cost benchmark's result file (None or missing: no cost section).
 
     Returns:
         `report`.
@@ -330,7 +410,7 @@ def write_report(studies: list[Path], report: Path, figures: Path) -> Path:
         plot_runs(st, d / "runs.png")
         write_bytes_atomic(d / "study.json", json.dumps(st, indent=1).encode())
     found = [json.loads(p.read_text()) for p in sorted(figures.glob("*/study.json"))]
-    text = render(found, report, figures)
+    text = render(found, report, figures, benchmark)
     report.parent.mkdir(parents=True, exist_ok=True)
     write_bytes_atomic(report, text.encode())
     return report
