@@ -86,8 +86,8 @@ class OptimalResult:
     """What `optimize` returns.
 
     Attributes:
-        values: (3, n_knots) the knot thrusts [N] of the best feasible iterate (the last
-            iterate where none was feasible).
+        values: (3, n_knots) the knot thrusts [N] of the feasible iterate of least
+            smoothed impulse (the last iterate where none was feasible).
         feasible: whether any iterate met every constraint (max c <= `FEASIBILITY_TOL`).
         best_iteration: the iteration of `values`.
         history: one dict per iteration.
@@ -109,7 +109,7 @@ def _gradient_fn():
     return eqx.filter_jit(eqx.filter_value_and_grad(augmented_lagrangian, has_aux=True))
 
 
-def _entry(it, k, phi, f, c, m, values, prob, smoothing, penalty, seconds) -> dict:
+def _entry(it, k, phi, f, c, m, smoothing, penalty) -> dict:
     c = np.asarray(c)
     return {
         "iteration": it,
@@ -123,7 +123,6 @@ def _entry(it, k, phi, f, c, m, values, prob, smoothing, penalty, seconds) -> di
         "penalty": penalty,
         "num_steps": int(np.asarray(m["num_steps"])),
         "ok": bool(np.asarray(m["ok"])),
-        "seconds": round(seconds, 3),
     }
 
 
@@ -217,8 +216,8 @@ def optimize(
             x * T_max, jnp.asarray(lam), jnp.asarray(rho), prob, jnp.asarray(delta)
         )
         g = jax.block_until_ready(g)
-        e = _entry(it, k, phi, f, c, m, np.asarray(x * T_max), prob, delta, rho, 0.0)
-        e["values"] = np.asarray(x * T_max).tolist()
+        e = _entry(it, k, phi, f, c, m, delta, rho)
+        e["values"] = np.asarray(x * T_max).tolist()  # where f and c were evaluated
         finite = bool(np.all(np.isfinite(np.asarray(g)))) and math.isfinite(float(phi))
         if finite:
             updates, opt_state = opt.update(g * T_max, opt_state, x)
@@ -226,7 +225,7 @@ def optimize(
         e["skipped"] = not finite
         e["seconds"] = round(time.perf_counter() - t0, 3)
         history.append(e)
-        if (it + 1) % settings.inner == 0:  # the end of a round
+        if (it + 1) % settings.inner == 0 and finite:  # the end of a round
             lam = update_multipliers(lam, c, rho)
             violation = e["max_violation"]
             if violation > 0.25 * prev_violation:
