@@ -15,10 +15,10 @@ import os
 from pathlib import Path
 
 from ..io import write_bytes_atomic
+from ..model import THRUST_ROWS
 from ..optimal import END_NAMES, END_UNITS
 from ..plots import figure_for_file
-
-_THRUSTERS = (("T_alpha", "T_alpha"), ("T_gamma", "T_gamma"), ("T_c", "T_c"))
+from ._markdown import table
 
 
 def study_label(study: dict) -> str:
@@ -51,7 +51,7 @@ def plot_thrusts(study: dict, path: Path) -> Path:
     opt = best["thrust_history"]
     fig = figure_for_file(figsize=(8, 6), layout="constrained")
     axes = fig.subplots(3, 1, sharex=True)
-    for ax, (key, name) in zip(axes, _THRUSTERS, strict=True):
+    for ax, key in zip(axes, THRUST_ROWS, strict=True):
         ax.plot(
             [t / 3600 for t in ref["t_s"]],
             ref[key],
@@ -65,7 +65,7 @@ def plot_thrusts(study: dict, path: Path) -> Path:
             lw=1.2,
             label=f"optimal open loop ({best['label']})",
         )
-        ax.set_ylabel(f"{name} [N]")
+        ax.set_ylabel(f"{key} [N]")
     axes[0].legend(fontsize=7, loc="upper right")
     axes[-1].set_xlabel("time [h]")
     fig.suptitle(study_label(study), fontsize=10)
@@ -95,12 +95,6 @@ def plot_runs(study: dict, path: Path) -> Path:
     a.legend(fontsize=7)
     fig.savefig(path, dpi=100)
     return path
-
-
-def _table(header, rows) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(r) + " |" for r in rows]
-    return "\n".join(lines) + "\n"
 
 
 _IMPULSES = ("impulse_alpha_Ns", "impulse_gamma_Ns", "impulse_c_Ns", "impulse_total_Ns")
@@ -218,7 +212,7 @@ def render_study(study: dict, figures_rel: str) -> str:
     else:
         out.append("**No run met every requirement** (table: which ones failed).\n")
     out.append(
-        _table(
+        table(
             [
                 "thrust",
                 "I_alpha [N s]",
@@ -235,10 +229,10 @@ def render_study(study: dict, figures_rel: str) -> str:
     )
     units = [f"{n} [{END_UNITS[n]}]" for n in END_NAMES]
     out.append("\nThe end state at L_final against its bounds:\n\n")
-    out.append(_table(["", *units], _end_rows(study)))
+    out.append(table(["", *units], _end_rows(study)))
     out.append("\nCost of each run (its iterations, wall time on the 2-core machine):\n\n")
     out.append(
-        _table(
+        table(
             ["run", "parameters", "iterations", "best iteration", "wall [s]", "s / iteration"],
             [
                 [
@@ -359,7 +353,7 @@ def render_benchmark(bench: dict) -> str:
         f"iteration costs), best of 3 after compilation; {m.get('cpu_model', '?')}, "
         f"{m.get('cpu_count', '?')} cores, jax {v.get('jax', '?')}, {m.get('date_utc', '?')[:10]}"
         " (measured while one study ran on the other core).\n\n"
-        + _table(
+        + table(
             ["window", "parameters", "steps", "forward [s]", "gradient [s]", "gradient / forward"],
             rows,
         )

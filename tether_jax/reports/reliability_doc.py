@@ -18,6 +18,7 @@ import numpy as np
 from ..io import write_bytes_atomic
 from ..plots import figure_for_file
 from ..reliability import std_normal_sf
+from ._markdown import table
 
 
 def _fmt(v, spec=".3g") -> str:
@@ -230,12 +231,6 @@ def _forward_runs(f: dict) -> int:
     return f["gradient_evaluations"] + sum(len(d["ray"]["radii"]) for d in f["design_points"])
 
 
-def _table(header, rows) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(r) + " |" for r in rows]
-    return "\n".join(lines) + "\n"
-
-
 def _importance_rows(s: dict) -> list[list[str]]:
     f = s["form"]
     if not f["design_points"]:
@@ -363,7 +358,7 @@ def render(summaries: list[dict], report: Path, figures: Path) -> str:
         "FORM cost: gradient + forward runs",
         "MC samples for the same CoV",
     )
-    parts.append(_table(header, [_row(s) for s in summaries]))
+    parts.append(table(header, [_row(s) for s in summaries]))
     parts.append("\n")
     parts.extend(_finding(s) for s in summaries)
     parts.append("\n")
@@ -414,7 +409,7 @@ def render(summaries: list[dict], report: Path, figures: Path) -> str:
             )
             parts.append(f"\n{what}, largest share first:\n\n")
             parts.append(
-                _table(("input", "alpha", "alpha^2", "median (SI)", "design point (SI)"), rows)
+                table(("input", "alpha", "alpha^2", "median (SI)", "design point (SI)"), rows)
             )
         for name in ("search.png", "cloud.png"):
             p = figures / lab / name

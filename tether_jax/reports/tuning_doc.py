@@ -14,6 +14,7 @@ from .. import tuning
 from ..io import write_bytes_atomic, write_json
 from ..plots import figure_for_file
 from ..tuning import TERMS, Objective, describe
+from ._markdown import table
 
 SPECS = {
     "fig4": "examples/sweeps/fig4-dispersions.toml",
@@ -320,12 +321,6 @@ would want a heavier w_R if the capture needs the paper's attitude at 250 m.
 """
 
 
-def _table(header: tuple[str, ...], rows) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(r) + " |" for r in rows]
-    return "\n".join(lines)
-
-
 _OBJECTIVE_ROWS = (
     (
         "impulse",
@@ -620,9 +615,10 @@ def render_report(report: Path, figures: Path, bench: Path | None = None) -> str
     """
     bench = Path("benchmarks/results/gradients.json") if bench is None else bench
     intro = _INTRO.replace(
-        "{objective_table}", _table(("term", "definition", "weight"), _OBJECTIVE_ROWS)
+        "{objective_table}", table(("term", "definition", "weight"), _OBJECTIVE_ROWS).rstrip("\n")
     ).replace(
-        "{adjoint_table}", _table(("adjoint", "what", "memory", "when it wins"), _ADJOINT_ROWS)
+        "{adjoint_table}",
+        table(("adjoint", "what", "memory", "when it wins"), _ADJOINT_ROWS).rstrip("\n"),
     )
     parts = [intro, _bench_section(bench), _TUNING]
     for scenario in ("fig4", "fig2"):
