@@ -361,12 +361,15 @@ def test_reliability_cli_refuses_bad_input_in_one_line(tmp_path):
 
 
 def test_read_values_takes_a_flat_table_or_a_tuning_output(tmp_path):
-    from tether_jax.cli._reliability import read_values
+    from tether_jax.cli._args import CLIError, read_values
 
     (tmp_path / "a.json").write_text('{"gains.K_c": 1.5}')
     (tmp_path / "b.json").write_text('{"tuned": {"gains.K_c": 2.5}, "paper": {"cases": 3}}')
-    assert read_values(tmp_path / "a.json") == {"gains.K_c": 1.5}
-    assert read_values(tmp_path / "b.json") == {"gains.K_c": 2.5}
+    (tmp_path / "c.json").write_text('{"tuned": {"gains.K_c": "x"}}')
+    assert read_values(tmp_path / "a.json", "--values") == {"gains.K_c": 1.5}
+    assert read_values(tmp_path / "b.json", "--tuned") == {"gains.K_c": 2.5}
+    with pytest.raises(CLIError, match="--tuned .*c.json: expected a table"):
+        read_values(tmp_path / "c.json", "--tuned")
 
 
 def _design(u, g, converged, beta, r_root=None, g_median=0.5):

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
+from pathlib import Path
 
 import jax
 
@@ -208,3 +210,34 @@ def set_cpu_devices(n, *, default: bool = False):
             "XLA_FLAGS=--xla_force_host_platform_device_count=N "
             "instead"
         ) from None
+
+
+def read_values(path, option: str) -> dict[str, float]:
+    """{field: value} from a JSON file: a flat table, or the "tuned" (or "best") table of
+    a `tune`/`tune-report` output.
+
+    Args:
+        path: the JSON file.
+        option: the option that named it (for the messages).
+
+    Returns:
+        The field values (SI).
+
+    Raises:
+        CLIError: unreadable, or not a table of numbers.
+    """
+    try:
+        d = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as e:
+        raise CLIError(f"{option} {path}: cannot read JSON: {e}") from None
+    for key in ("tuned", "best"):
+        if isinstance(d, dict) and isinstance(d.get(key), dict):
+            d = d[key]
+            break
+    if not isinstance(d, dict) or not all(
+        isinstance(v, int | float) and not isinstance(v, bool) for v in d.values()
+    ):
+        raise CLIError(
+            f"{option} {path}: expected a table {{field: number}} (or one under 'tuned')"
+        )
+    return {str(k): float(v) for k, v in d.items()}

@@ -18,7 +18,7 @@ from pathlib import Path
 from .. import optimal
 from ..model import SCENARIOS
 from ..reports.optimal_doc import study_label, write_report
-from ._args import CLIError, nonneg_int, positive_float, positive_int
+from ._args import CLIError, nonneg_int, positive_float, positive_int, read_values
 
 
 def _ints(text: str) -> tuple[int, ...]:
@@ -39,19 +39,6 @@ def _starts(text: str) -> tuple[str, ...]:
     if bad or not out:
         raise argparse.ArgumentTypeError(f"takes some of {','.join(optimal.STARTS)}, got {text!r}")
     return out
-
-
-def _tuned_values(path: str) -> dict:
-    """{field: value} of a JSON file: the table itself, or its "tuned" table (a
-    `tune-report` summary.json)."""
-    try:
-        d = json.loads(Path(path).read_text())
-    except (OSError, json.JSONDecodeError) as e:
-        raise CLIError(f"{path}: unreadable --tuned file: {e}") from None
-    d = d.get("tuned", d) if isinstance(d, dict) else d
-    if not isinstance(d, dict) or not all(isinstance(v, int | float) for v in d.values()):
-        raise CLIError(f"{path}: --tuned needs a JSON {{field: number}} or a 'tuned' table")
-    return d
 
 
 def cmd_optimal(args) -> int:
@@ -83,7 +70,7 @@ def cmd_optimal(args) -> int:
     )
     compare = {}
     if args.tuned:
-        compare["tuned"] = _tuned_values(args.tuned)
+        compare["tuned"] = read_values(args.tuned, "--tuned")
     settings = dataclasses.replace(settings, compare=compare)
     out = Path(args.out) if args.out else None
     if out is None:

@@ -9,7 +9,6 @@ committed sampling chunks; the same command resumes (a finished FORM is reused).
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -17,46 +16,16 @@ from ..reliability import FormSettings, ReliabilitySettings, analyze
 from ..reports.reliability_doc import write_report
 from ..tuning import GradConfig, Objective
 from ._args import (
-    CLIError,
     add_cpu_devices,
     default_cpu_devices,
     finite_float,
     nonneg_int,
     positive_float,
     positive_int,
+    read_values,
     set_cpu_devices,
 )
 from ._sweep import spec_chunk
-
-
-def read_values(path) -> dict[str, float]:
-    """{field: value} from a JSON file: a flat table, or the "tuned" (or "best") table of
-    a `tune`/`tune-report` output.
-
-    Args:
-        path: the JSON file.
-
-    Returns:
-        The field values (SI).
-
-    Raises:
-        CLIError: unreadable, or not a table of numbers.
-    """
-    try:
-        d = json.loads(Path(path).read_text())
-    except (OSError, ValueError) as e:
-        raise CLIError(f"--values {path}: cannot read JSON: {e}") from None
-    for key in ("tuned", "best"):
-        if isinstance(d, dict) and isinstance(d.get(key), dict):
-            d = d[key]
-            break
-    if not isinstance(d, dict) or not all(
-        isinstance(v, int | float) and not isinstance(v, bool) for v in d.values()
-    ):
-        raise CLIError(
-            f"--values {path}: expected a table {{field: number}} (or one under 'tuned')"
-        )
-    return {str(k): float(v) for k, v in d.items()}
 
 
 def cmd_reliability(args) -> int:
@@ -68,7 +37,7 @@ def cmd_reliability(args) -> int:
     Returns:
         0.
     """
-    values = read_values(args.values) if args.values else None
+    values = read_values(args.values, "--values") if args.values else None
     chunk = args.chunk if args.chunk is not None else spec_chunk(args.spec)
     if args.cpu_devices is not None:
         set_cpu_devices(args.cpu_devices)
