@@ -122,7 +122,7 @@ def test_problem_bounds_rates_and_constraints_against_hand_values():
         tj.get_scenario("fig2"),
         n_knots=5,
         reference_end=ref,
-        reference_q_end=np.asarray(prob.scenario.q0) * 0 + np.eye(8)[6] * 4e-5,
+        reference_q_end=np.eye(8)[6] * 4e-5,  # C1 = 4e-5 at the end, as in _hand_problem
         reference_impulse_Ns=1000.0,
     )
     np.testing.assert_allclose(np.asarray(inner.bounds), 0.99 * np.asarray(prob.bounds), rtol=1e-15)

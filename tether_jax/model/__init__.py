@@ -12,6 +12,7 @@ by autodiff; an analysis model, not used by `simulate`) is imported by its full 
 from . import linear, measurements, scenarios, schedules
 from ._control import (
     GAIN_NAMES,
+    L_ON_ALWAYS,
     Control,
     Gain,
     Gains,
@@ -149,6 +150,7 @@ __all__ = [
     "Gains",
     "IMPULSE",
     "K_CONST",
+    "L_ON_ALWAYS",
     "MODELS",
     "ModelOptions",
     "N_PHASE",

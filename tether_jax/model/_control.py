@@ -19,6 +19,9 @@ from ._feedforward import ThrustHistory
 from ._params import K_CONST
 from .measurements import SensorNoise
 
+L_ON_ALWAYS = 1e12  # [m]: a switch-on length above any retrieval (the thrusters always fire)
+
+
 GAIN_NAMES = ("K_gamma", "K_A1", "K_A2", "K_0", "K_alpha", "K_B1", "K_B2")
 
 
@@ -249,7 +252,7 @@ class Control(eqx.Module):
     """
 
     gains: Gains
-    L_on: float = 1e12  # thrusters fire for L <= L_on [m] (Fig. 2: always; Figs. 3/4: 20 km)
+    L_on: float = L_ON_ALWAYS  # fire for L <= L_on [m] (Fig. 2: always; Figs. 3/4: 20 km)
     limit: ThrustLimit = ThrustLimit()
     measured: bool = eqx.field(static=True, default=False)
     noise: SensorNoise | None = None

@@ -13,7 +13,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..model import (
-    Control,
+    L_ON_ALWAYS,
+    THRUST_ROWS,
     Params,
     Scenario,
     ThrustHistory,
@@ -181,8 +182,8 @@ def open_loop_scenario(scenario: Scenario, s_knots, *, feedback: bool):
             (open loop: the history is the whole thrust).
 
     Returns:
-        The `Scenario`: thrusters fire over the whole retrieval (the default L_on,
-        1e12 m), with the paper's hard clip.
+        The `Scenario`: thrusters fire over the whole retrieval (`L_ON_ALWAYS`), with
+        the paper's hard clip.
     """
     ctl = scenario.control
     gains = ctl.gains if feedback else zero_gains()
@@ -190,7 +191,7 @@ def open_loop_scenario(scenario: Scenario, s_knots, *, feedback: bool):
     control = dataclasses.replace(
         ctl,
         gains=gains,
-        L_on=Control.__dataclass_fields__["L_on"].default,  # 1e12 m: always
+        L_on=L_ON_ALWAYS,
         limit=ThrustLimit(),
         gate_width=None,
         feedforward=ThrustHistory(knots, jnp.zeros((3, knots.shape[0]))),
@@ -475,7 +476,7 @@ def history_on_knots(result, params: Params, s_knots) -> np.ndarray:
     L = np.asarray(h["L"], float)
     ok = np.isfinite(L)
     s = np.log(float(params.L_initial) / L[ok])
-    T = np.stack([np.asarray(h[n], float)[ok] for n in ("T_alpha", "T_gamma", "T_c")])
+    T = np.stack([np.asarray(h[n], float)[ok] for n in THRUST_ROWS])
     knots = np.asarray(s_knots, float)
     edges = np.concatenate([[-np.inf], 0.5 * (knots[1:] + knots[:-1]), [np.inf]])
     out = np.empty((3, knots.size))

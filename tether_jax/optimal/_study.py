@@ -5,7 +5,6 @@ reference (what `tether-jax optimal` runs)."""
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -13,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ..io import write_json
-from ..model import ModelOptions, get_scenario, paper_params
+from ..model import THRUST_ROWS, ModelOptions, get_scenario, paper_params
 from ..solve import Status
 from ..sweep import resolve_field
 from ._loop import OptimalSettings, optimize
@@ -308,7 +307,7 @@ def thrust_history(result, n: int = 400) -> dict:
     h = result.history
     ok = np.isfinite(np.asarray(h["L"], float))
     step = max(1, int(np.ceil(ok.sum() / n)))
-    names = {"t_s": "t", "L_m": "L", "T_alpha": "T_alpha", "T_gamma": "T_gamma", "T_c": "T_c"}
+    names = {"t_s": "t", "L_m": "L", **{n: n for n in THRUST_ROWS}}
     return {k: np.asarray(h[v], float)[ok][::step].tolist() for k, v in names.items()}
 
 
@@ -317,9 +316,3 @@ def _settings_dict(s: StudySettings) -> dict:
     d["optimal"] = dataclasses.asdict(s.optimal)
     d["compare"] = {k: dict(v) for k, v in s.compare.items()}
     return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
-
-
-def feasible_fraction(study: dict) -> float:
-    """The share of a study's runs that meet every requirement."""
-    runs = study["runs"]
-    return sum(r["met"]["all"] for r in runs) / len(runs) if runs else math.nan
