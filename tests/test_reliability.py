@@ -1,9 +1,9 @@
-"""Issue 16: rare-failure probabilities by FORM and importance sampling.
+"""Issue 16: rare-failure probabilities by FORM, importance and subset simulation.
 
 The transforms to standard-normal space against SciPy's laws, the spec's importance
-table, FORM on analytic limit states with known design points, the estimators against
-exact probabilities, and the margin's gradient through the solve against central
-differences."""
+table, FORM on analytic limit states with known design points, the estimators
+(importance sampling, subset simulation) against exact probabilities, and the margin's
+gradient through the solve against central differences."""
 
 from __future__ import annotations
 
@@ -286,6 +286,169 @@ def test_failure_indicator_counts_slack_and_below_floor_and_leaves_the_unknown_o
     assert definite.tolist() == [True, True, True, False, False]
 
 
+# ---- subset simulation ---------------------------------------------------------------
+
+
+def _linear(beta, dim):
+    a = np.arange(1.0, dim + 1.0)
+    a /= np.linalg.norm(a)
+    return lambda u: beta - np.asarray(u) @ a
+
+
+@pytest.mark.parametrize("beta", [2.5, 4.0, 5.5])
+def test_subset_simulation_of_a_linear_limit_state_is_unbiased_and_its_cov_is_honest(beta):
+    """g = beta - a.u (10 inputs): P = Phi(-beta) exactly (6.2e-3, 3.2e-5, 1.9e-8).  Over
+    24 seeds the mean estimate lies within 3 standard errors of P (subset simulation's
+    bias is O(1/N), far below that at N = 500), the observed spread lies between the
+    reported uncorrelated CoV / 1.6 and the conservative one x 1.6, and the 95 % interval
+    (from the conservative CoV) covers P in at least 21 of the 24 runs."""
+    exact = stats.norm.sf(beta)
+    runs = [
+        rel.subset_simulation(_linear(beta, 10), 10, rel.SubsetSettings(samples=500, seed=s))
+        for s in range(24)
+    ]
+    p = np.array([r.p for r in runs])
+    assert not any(r.bound for r in runs) and all(r.stop == "failure level reached" for r in runs)
+    spread = p.std(ddof=1) / exact
+    assert abs(p.mean() - exact) <= 3 * spread * exact / math.sqrt(len(p))
+    cov = np.mean([r.cov for r in runs])
+    cov_c = np.mean([r.cov_conservative for r in runs])
+    assert cov / 1.6 <= spread <= 1.6 * cov_c
+    assert sum(r.low <= exact <= r.high for r in runs) >= 21
+    levels = math.ceil(math.log(exact) / math.log(0.1))  # intermediate levels expected
+    assert all(abs(len(r.levels) - (levels - 1)) <= 1 for r in runs)
+    n = runs[0].evaluations
+    assert n == 500 + len(runs[0].levels) * 450  # N, then N (1 - p0) new states per level
+    if beta >= 4:  # rare enough for the levels to pay
+        assert rel.monte_carlo_equivalent(exact, runs[0].cov_conservative) > 5 * n
+
+
+def test_subset_simulation_finds_two_failure_regions():
+    """g = min(3.5 - u1, 3.5 + u2): two half-spaces, P = 2 Phi(-3.5) - Phi(-3.5)^2."""
+    exact = 2 * stats.norm.sf(3.5) - stats.norm.sf(3.5) ** 2
+    r = rel.subset_simulation(
+        lambda u: np.minimum(3.5 - u[:, 0], 3.5 + u[:, 1]),
+        5,
+        rel.SubsetSettings(samples=1000, seed=3),
+    )
+    assert r.low <= exact <= r.high and abs(r.p / exact - 1) < 3 * r.cov_conservative
+    last = np.asarray(r.samples[-1]["u"])
+    fail = last[np.asarray(r.samples[-1]["g"]) <= 0]
+    assert np.any(fail[:, 0] > 3.5) and np.any(fail[:, 1] < -3.5)  # both regions sampled
+
+
+def test_subset_simulation_without_failure_bounds_p_by_the_last_level():
+    """g = 1 + 0.01 |u|^2 never fails: after max_levels the result is a bound, P(g <= b_K) =
+    p0^K exactly by construction, with the chi-square probability of that level
+    (P(|u|^2 <= 100 (b_K - 1)), 10 dof) inside its interval, and low = 0."""
+    s = rel.SubsetSettings(samples=500, p0=0.1, max_levels=3, seed=1)
+    r = rel.subset_simulation(lambda u: 1 + 0.01 * np.sum(u * u, axis=1), 10, s)
+    assert r.bound and r.stop == "max_levels reached" and r.low == 0.0
+    assert r.p == pytest.approx(1e-3, rel=1e-12)
+    assert np.all(np.diff(r.thresholds) < 0) and r.thresholds[-1] > 1
+    true_level = stats.chi2.cdf(100 * (r.thresholds[-1] - 1), 10)
+    assert true_level <= r.high and r.p / 10 < true_level < 10 * r.p
+
+
+def test_subset_simulation_resumes_from_a_checkpoint_to_the_same_numbers():
+    """The state after level 1 (as `analyze` writes it) resumes to exactly the result of
+    the uninterrupted run (each level and step has its own seed stream), without
+    re-evaluating the levels already done."""
+    g = _linear(3.5, 4)
+    s = rel.SubsetSettings(samples=200, p0=0.2, seed=5)
+    states = []
+    full = rel.subset_simulation(g, 4, s, checkpoint=lambda st: states.append(st))
+    calls = []
+
+    def counted(u):
+        calls.append(len(u))
+        return g(u)
+
+    import json
+
+    state = json.loads(json.dumps(states[0]))  # through JSON, as on disk
+    resumed = rel.subset_simulation(counted, 4, s, state=state)
+    assert resumed.p == full.p and resumed.thresholds == full.thresholds
+    assert sum(calls) == full.evaluations - 200 - 160  # level 0 and level 1 not re-run
+    with pytest.raises(ValueError, match="other settings"):
+        rel.subset_simulation(g, 4, dataclasses.replace(s, seed=6), state=state)
+
+
+def test_chain_correlation_hand_values():
+    """gamma = 2 sum (1 - tau/L) rho(tau): 0 for a constant indicator, L - 1 for chains that
+    never change state, and for alternating chains (rho = (-1)^tau, L = 4) 2(-3/4 + 2/4 -
+    1/4) = -1."""
+    assert rel.chain_correlation(np.ones((5, 4))) == 0.0
+    stuck = np.array([[1, 1, 1, 1], [0, 0, 0, 0]] * 3)
+    assert rel.chain_correlation(stuck) == pytest.approx(3.0)
+    alt = np.array([[1, 0, 1, 0], [0, 1, 0, 1]] * 3)
+    assert rel.chain_correlation(alt) == pytest.approx(-1.0)
+    lo, hi = rel.log_normal_interval(1e-4, 0.5)
+    s = math.sqrt(math.log(1.25))
+    assert lo == pytest.approx(1e-4 * math.exp(-1.959963984540054 * s))
+    assert hi == pytest.approx(1e-4 * math.exp(1.959963984540054 * s))
+
+
+@pytest.mark.parametrize(
+    "kw,match",
+    [
+        ({"samples": 1}, "samples"),
+        ({"p0": 0.7}, "p0"),
+        ({"samples": 25, "p0": 0.1}, "integers"),
+        ({"p0": 0.3}, "integers"),
+        ({"max_levels": 0}, "max_levels"),
+        ({"target_acceptance": 1.0}, "target_acceptance"),
+    ],
+)
+def test_subset_settings_are_validated(kw, match):
+    with pytest.raises(ValueError, match=match):
+        rel.SubsetSettings(**kw)
+
+
+def test_analyze_runs_subset_simulation_on_the_exact_margin_and_reuses_it(tmp_path, monkeypatch):
+    """`analyze` with `subset` runs subset simulation on `exact_margins` in batches of N p0
+    rows (here replaced by an analytic margin of u, FORM by a stub), writes the result
+    and the lowest level's summary, and reuses a finished stage for the same key."""
+    from tether_jax.reliability import _analysis
+
+    monkeypatch.setattr(
+        _analysis,
+        "run_form",
+        lambda spec, settings, progress=True: {
+            "design_points": [
+                {
+                    "ray": {"radii": [0.0], "margin": [1.0], "r_root": None, "direction": []},
+                    "converged": False,
+                    "g_N": 1.0,
+                }
+            ]
+        },
+    )
+    batches = []
+
+    def margins(space, u, floor, rows=None):
+        batches.append((len(u), rows))
+        return {"margin": 3.0 - np.asarray(u)[:, 0] - floor}
+
+    monkeypatch.setattr(_analysis, "exact_margins", margins)
+    settings = rel.ReliabilitySettings(
+        samples=0, subset=rel.SubsetSettings(samples=100, p0=0.2, seed=2)
+    )
+    r = rel.analyze(load_spec(FIG4), tmp_path, settings=settings, progress=False)
+    e = r["subset"]
+    exact = stats.norm.sf(2.8)  # floor 0.2 N
+    s_log = math.sqrt(math.log1p(e["cov_conservative"] ** 2))
+    assert not e["bound"] and abs(math.log(e["p"] / exact)) <= 3 * s_log
+    assert {rows for _, rows in batches} == {20} and all(n <= 20 for n, _ in batches)
+    assert e["evaluations"] == sum(n for n, _ in batches)
+    assert e["last_level"]["direction"]["q0.alpha"] > 0.9  # u1 is q0.alpha, the spec's first
+    assert e["last_level"]["lowest_margin_N"] <= 0
+    assert (tmp_path / "subset.json").exists() and r["settings"]["subset"]["samples"] == 100
+    n = len(batches)
+    again = rel.analyze(load_spec(FIG4), tmp_path, settings=settings, progress=False)
+    assert len(batches) == n and again["subset"]["p"] == e["p"]  # reused
+
+
 # ---- the margin of a retrieval ---------------------------------------------------------
 
 # Fig. 4, 100 -> 15 km: the Eq. 17 phase and 5 km of thrusters (the soft minimum needs a
@@ -338,8 +501,9 @@ def _cli(args):
 
 
 def test_reliability_cli_refuses_bad_input_in_one_line(tmp_path):
-    """A missing spec, a spec with a grid dispersion and an unreadable --values file: one
-    line on stderr and exit code 2, before any compute."""
+    """A missing spec, a spec with a grid dispersion, an unreadable --values file, and
+    FORM or subset settings out of range: one line on stderr and exit code 2, before any
+    compute."""
     grid = tmp_path / "grid.toml"
     grid.write_text(
         'scenario = "fig4"\nsamples = 4\nseed = 1\n[dispersions]\n'
@@ -352,6 +516,7 @@ def test_reliability_cli_refuses_bad_input_in_one_line(tmp_path):
         (["reliability", str(grid), "--out", str(tmp_path / "o")], "is a grid"),
         (["reliability", FIG4, "--values", str(bad), "--out", str(tmp_path / "o")], "--values"),
         (["reliability", FIG4, "--starts", "0"], "must be"),
+        (["reliability", FIG4, "--subset", "10", "--subset-p0", "0.7"], "p0 must be"),
     ]
     for args, needle in cases:
         r = _cli(args)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from ..reliability import FormSettings, ReliabilitySettings, analyze
+from ..reliability import FormSettings, ReliabilitySettings, SubsetSettings, analyze
 from ..reports.reliability_doc import write_report
 from ..tuning import GradConfig, Objective
 from ._args import (
@@ -51,6 +51,14 @@ def cmd_reliability(args) -> int:
         samples=args.samples,
         monte_carlo=args.monte_carlo,
         chunk=args.chunk,
+        subset=None
+        if not args.subset
+        else SubsetSettings(
+            samples=args.subset,
+            p0=args.subset_p0,
+            max_levels=args.subset_levels,
+            seed=args.seed,
+        ),
         objective=Objective(tension_floor=args.tension_floor),
         config=GradConfig(rtol=args.rtol, atol=args.atol, slack_event=False),
     )
@@ -76,6 +84,13 @@ def cmd_reliability(args) -> int:
                 f"  {k.replace('_', ' ')}: P = {e['p']:.3g} [{e['low']:.3g}, {e['high']:.3g}] "
                 f"({e['failures']} failures in {e['samples']} samples)"
             )
+    if "subset" in r:
+        e = r["subset"]
+        what = "upper estimate, no failure reached: P <=" if e["bound"] else "P ="
+        lines.append(
+            f"  subset simulation: {what} {e['p']:.3g} [{e['low']:.3g}, {e['high']:.3g}] "
+            f"({len(e['levels'])} levels, {e['evaluations']} retrievals)"
+        )
     print("\n".join(lines), file=sys.stdout)
     return 0
 
@@ -101,7 +116,9 @@ def add_commands(subparsers) -> None:
         subparsers: the `add_subparsers()` object of the main parser.
     """
     p = subparsers.add_parser(
-        "reliability", help="P(slack or tension below the floor) by FORM and importance sampling"
+        "reliability",
+        help="P(slack or tension below the floor) by FORM, importance sampling and subset "
+        "simulation",
     )
     p.add_argument("spec", help="sweep spec (TOML) whose random dispersions are the inputs")
     p.add_argument(
@@ -122,6 +139,26 @@ def add_commands(subparsers) -> None:
         default=0,
         dest="monte_carlo",
         help="plain Monte Carlo samples for comparison",
+    )
+    p.add_argument(
+        "--subset",
+        type=nonneg_int,
+        default=0,
+        help="subset simulation with this many samples per level (0: not run)",
+    )
+    p.add_argument(
+        "--subset-p0",
+        type=positive_float,
+        default=0.1,
+        dest="subset_p0",
+        help="conditional probability of each subset level (<= 0.5)",
+    )
+    p.add_argument(
+        "--subset-levels",
+        type=positive_int,
+        default=10,
+        dest="subset_levels",
+        help="subset levels at most (then an upper bound)",
     )
     p.add_argument("--chunk", type=positive_int, default=None, help="samples per batch")
     p.add_argument(

@@ -16,8 +16,10 @@ direction cosines alpha (which inputs drive the failure).  Importance sampling t
 draws u from a mixture of unit normals centred at the design points (a sweep spec with
 `importance`, run by the sweep machinery: chunks, Parquet store, resume) and weights
 each failure by phi(u) / h(u): an unbiased estimate whatever the accuracy of FORM, with
-a 95 % interval (`importance`).  `analyze` runs both (and plain Monte Carlo on request)
-into a folder; `tether-jax reliability` is its command.
+a 95 % interval (`importance`).  Subset simulation (`subset_simulation`: nested levels
+g <= b_k by Markov chains, no gradient) estimates P where FORM finds no failure region,
+or bounds it from above when no level reaches g <= 0.  `analyze` runs them (and plain
+Monte Carlo on request) into a folder; `tether-jax reliability` is its command.
 """
 
 from ._analysis import (
@@ -30,6 +32,7 @@ from ._analysis import (
     estimate_from_store,
     importance_spec,
     run_form,
+    run_subset,
     start_points,
 )
 from ._form import FormPoint, FormSettings, distinct_points, form, hlrf_direction
@@ -50,6 +53,13 @@ from ._stats import (
     monte_carlo_equivalent,
     std_normal_sf,
 )
+from ._subset import (
+    SubsetResult,
+    SubsetSettings,
+    chain_correlation,
+    log_normal_interval,
+    subset_simulation,
+)
 
 __all__ = [
     "DEFINITE",
@@ -61,7 +71,10 @@ __all__ = [
     "FormSettings",
     "ReliabilitySettings",
     "StandardSpace",
+    "SubsetResult",
+    "SubsetSettings",
     "analyze",
+    "chain_correlation",
     "code_fingerprint",
     "distinct_points",
     "estimate_from_store",
@@ -72,13 +85,16 @@ __all__ = [
     "importance",
     "importance_spec",
     "log_mixture_pdf",
+    "log_normal_interval",
     "log_std_normal_pdf",
     "margin_and_gradient",
     "monte_carlo",
     "monte_carlo_equivalent",
     "run_form",
+    "run_subset",
     "soft_margin",
     "standard_space",
     "start_points",
     "std_normal_sf",
+    "subset_simulation",
 ]

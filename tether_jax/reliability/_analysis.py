@@ -29,6 +29,7 @@ from ._stats import (
     monte_carlo_equivalent,
     std_normal_sf,
 )
+from ._subset import SubsetSettings, subset_simulation
 
 RESULT_FORMAT = "tether_jax.reliability/1"
 
@@ -53,6 +54,9 @@ class ReliabilitySettings:
         samples: importance samples (0: FORM only).
         monte_carlo: plain Monte Carlo samples of the spec itself, for comparison (0: none).
         chunk: samples per compiled batch of the sampling runs (None: the spec's).
+        subset: run subset simulation with these `SubsetSettings` (None: not run); it
+            needs neither FORM nor a failure found by it, so it answers where FORM finds
+            no failure region (an upper bound when no level reaches g <= 0).
         objective: the `Objective` whose tension floor and soft-minimum scales define g.
         config: the `GradConfig` of the differentiable solve.  Default: the tuning's
             training tolerances (1e-5, 1e-7) without the slack event: the design point
@@ -72,6 +76,7 @@ class ReliabilitySettings:
     samples: int = 1000
     monte_carlo: int = 0
     chunk: int | None = None
+    subset: SubsetSettings | None = None
     objective: Objective = dataclasses.field(default_factory=Objective)
     config: GradConfig = dataclasses.field(
         default_factory=lambda: GradConfig(rtol=1e-5, atol=1e-7, slack_event=False)
@@ -97,6 +102,7 @@ class ReliabilitySettings:
             "form": dataclasses.asdict(self.form),
             "samples": self.samples,
             "monte_carlo": self.monte_carlo,
+            "subset": None if self.subset is None else dataclasses.asdict(self.subset),
             "tension_floor_N": float(o.tension_floor),
             "tension_temperature_N": float(o.tension_temperature),
             "tension_window_rad": float(o.tension_window),
@@ -400,7 +406,12 @@ def analyze(
     floor = float(settings.objective.tension_floor)
     key = {
         "spec": spec.identity(),
-        "settings": {**settings.to_dict(), "samples": None, "monte_carlo": None},
+        "settings": {
+            **settings.to_dict(),
+            "samples": None,
+            "monte_carlo": None,
+            "subset": None,
+        },
         "code": code_fingerprint(),
     }
     form_path = out / "form.json"
@@ -458,5 +469,111 @@ def analyze(
         r = estimate_from_store(mspec, out / "monte_carlo", floor)
         r["seconds"] = round(time.perf_counter() - t, 1) if run.computed else None
         result["monte_carlo"] = r
+    if settings.subset is not None:
+        result["subset"] = run_subset(spec, settings, out / "subset.json", progress=progress)
     write_bytes_atomic(out / "result.json", json.dumps(result, indent=1).encode())
     return result
+
+
+def run_subset(spec: SweepSpec, settings: ReliabilitySettings, path, *, progress=True) -> dict:
+    """Subset simulation of the exact margin (`subset_simulation` on `exact_margins`),
+    checkpointed to `path` after every level and resumed from it.
+
+    Every batch is one compiled program of N p0 rows (level 0's N points in N p0-row
+    pieces), over every device.
+
+    Args:
+        spec: the sweep spec (with the values already set).
+        settings: the `ReliabilitySettings` (its `subset` must be set).
+        path: the checkpoint (JSON); a finished one with the same key is reused.
+        progress: one line per level.
+
+    Returns:
+        A JSON-ready dict: the `SubsetResult` fields, the wall time, the plain Monte Carlo
+        samples for the same CoV (the conservative one), and the lowest level's samples
+        summarized (mean direction, the lowest-margin point in SI).
+    """
+    s = settings.subset
+    space = standard_space(spec)
+    floor = float(settings.objective.tension_floor)
+    key = {
+        "spec": spec.identity(),
+        "floor": floor,
+        "subset": dataclasses.asdict(s),
+        "code": code_fingerprint(),
+    }
+    path = Path(path)
+    old = json.loads(path.read_text()) if path.exists() else None
+    if old is not None and old.get("key") != key:
+        old = None
+    if old is not None and "result" in old:
+        if progress:
+            print(f"subset simulation: reusing {path}", flush=True)
+        return old["result"]
+    rows = max(s.chains, 2)
+
+    def margin(u):
+        u = np.asarray(u)
+        parts = [
+            exact_margins(space, u[i : i + rows], floor, rows=rows)["margin"]
+            for i in range(0, len(u), rows)
+        ]
+        return np.concatenate(parts)
+
+    t0 = time.perf_counter()
+    spent = old["seconds"] if old is not None else 0.0
+
+    def checkpoint(state):
+        body = {"key": key, "state": state, "seconds": spent + time.perf_counter() - t0}
+        write_bytes_atomic(path, json.dumps(body).encode())
+
+    def report(level, b, p):
+        if progress:
+            print(
+                f"  subset level {level}: threshold {b:+.4f} N, P(g <= threshold) ~ {p:.3g} "
+                f"({time.perf_counter() - t0:.0f} s)",
+                flush=True,
+            )
+
+    if progress:
+        print(
+            f"subset simulation: {s.samples} samples per level, p0 = {s.p0}, at most "
+            f"{s.max_levels} levels, {space.dim} random inputs",
+            flush=True,
+        )
+    res = subset_simulation(
+        margin,
+        space.dim,
+        s,
+        state=None if old is None else old["state"],
+        checkpoint=checkpoint,
+        callback=report,
+    )
+    out = res.to_dict()
+    out["seconds"] = round(spent + time.perf_counter() - t0, 1)
+    out["monte_carlo_samples_for_same_cov"] = monte_carlo_equivalent(res.p, res.cov_conservative)
+    u_last = np.asarray(res.samples[-1]["u"])
+    g_last = np.array([np.inf if v is None else v for v in res.samples[-1]["g"]])
+    lowest = int(np.argmin(g_last))
+    mean = u_last.mean(axis=0)
+    norm = np.linalg.norm(mean)
+    out["last_level"] = {
+        "mean_u": mean.tolist(),
+        "mean_radius": float(norm),
+        "direction": dict(zip(space.names, (mean / max(norm, 1e-300)).tolist(), strict=True)),
+        "lowest_margin_N": float(g_last[lowest]),
+        "lowest_point_SI": space.as_dict(np.asarray(space.values(u_last[lowest]))),
+        "lowest_radius": float(np.linalg.norm(u_last[lowest])),
+    }
+    write_bytes_atomic(
+        path,
+        json.dumps({"key": key, "state": None, "result": out, "seconds": out["seconds"]}).encode(),
+    )
+    if progress:
+        what = "upper estimate (no failure reached)" if res.bound else "estimate"
+        print(
+            f"subset simulation: {what} P = {res.p:.3g} [{res.low:.3g}, {res.high:.3g}], "
+            f"{res.evaluations} retrievals",
+            flush=True,
+        )
+    return out

@@ -2,7 +2,8 @@
 
 Each analysis's out/.../result.json is condensed into
 docs/figures/reliability/<label>/summary.json (no per-sample lists) with two plots: the
-margin along the FORM search, and the design point against the importance samples.  The
+margin along the FORM search, the design point against the importance samples, and the
+subset-simulation levels.  The
 page is rendered from those summaries, so it can be regenerated without the runs.
 """
 
@@ -56,6 +57,13 @@ def condense(result: dict) -> dict:
             }
             if "spec" in r:
                 out[k]["mixture"] = r["spec"]
+    if "subset" in result:
+        sub = {k: v for k, v in result["subset"].items() if k != "samples"}
+        sub["lowest_margin_per_level_N"] = [
+            min((v for v in lv["g"] if v is not None), default=None)
+            for lv in result["subset"]["samples"]
+        ]
+        out["subset"] = sub
     return out
 
 
@@ -134,6 +142,63 @@ def plot_cloud(result: dict, path: Path) -> Path | None:
     return path
 
 
+def plot_subset(result: dict, path: Path) -> Path | None:
+    """Subset simulation: each level's samples on the two inputs its lowest level leans
+    on most (standard-normal units, darker = deeper level), and the threshold b_k
+    against P(g <= b_k) = p0^k.
+
+    Args:
+        result: an analysis's result dict (with "subset").
+        path: the image file.
+
+    Returns:
+        `path`, or None without a subset simulation.
+    """
+    sub = result.get("subset")
+    if not sub:
+        return None
+    names = result["form"]["fields"]
+    direction = np.array([sub["last_level"]["direction"][k] for k in names])
+    i, j = np.argsort(-np.abs(direction))[:2]
+    fig = figure_for_file(figsize=(9, 3.8), layout="constrained")
+    a, b = fig.subplots(1, 2)
+    levels = result["subset"]["samples"]
+    for k, lv in enumerate(levels):
+        u = np.asarray(lv["u"])
+        shade = 0.15 + 0.85 * k / max(len(levels) - 1, 1)
+        a.scatter(u[:, i], u[:, j], s=4, color=(0.1, 0.2, 0.6, shade), label=f"level {k}")
+    last = levels[-1]
+    g = np.array([np.inf if v is None else v for v in last["g"]])
+    ul = np.asarray(last["u"])
+    if np.any(g <= 0):
+        a.scatter(ul[g <= 0, i], ul[g <= 0, j], s=8, c="tab:red", label="failed")
+    a.plot(0, 0, "k+", ms=10)
+    a.set(xlabel=f"u[{names[i]}]", ylabel=f"u[{names[j]}]", title="samples per level")
+    a.legend(fontsize=6, markerscale=2)
+    p0 = sub["settings"]["p0"]
+    pk = [p0 ** (k + 1) for k in range(len(sub["thresholds"]))]
+    b.semilogx(pk, sub["thresholds"], "o-", label="level threshold b_k")
+    lows = [min((v for v in lv["g"] if v is not None), default=np.nan) for lv in levels]
+    b.semilogx([1.0] + pk, lows[: len(pk) + 1], "s--", ms=3, label="lowest margin")
+    b.axhline(0.0, color="k", lw=0.8)
+    b.invert_xaxis()
+    b.set(xlabel="P(g <= b_k)", ylabel="margin g [N]", title="thresholds")
+    b.legend(fontsize=7)
+    fig.suptitle(f"{result['label']}: subset simulation", fontsize=10)
+    fig.savefig(path, dpi=100)
+    return path
+
+
+def _subset_cell(sub: dict | None) -> str:
+    if not sub:
+        return "not run"
+    rng = f"[{_fmt(sub['low'])}, {_fmt(sub['high'])}]"
+    n = f"({len(sub['levels'])} levels, {sub['evaluations']} runs)"
+    if sub["bound"]:
+        return f"<= {_fmt(sub['p'])} (upper 95 %: {_fmt(sub['high'])}) {n}"
+    return f"{_fmt(sub['p'])} {rng} {n}"
+
+
 def _row(s: dict) -> list[str]:
     f = s["form"]
     d = f["design_points"][0] if f["design_points"] else {}
@@ -168,6 +233,7 @@ def _row(s: dict) -> list[str]:
         p(imp, "importance"),
         _fmt(imp["cov"], ".2f") if imp else "n/a",
         p(mc),
+        _subset_cell(s.get("subset")),
         f"{f['gradient_evaluations']} + {_forward_runs(f)}",
         _fmt(imp.get("monte_carlo_samples_for_same_cov"), ".3g") if imp else "n/a",
     ]
@@ -224,6 +290,59 @@ def _finding(s: dict) -> str:
     )
 
 
+def _subset_finding(s: dict) -> str:
+    sub = s.get("subset")
+    if not sub:
+        return ""
+    last = sub["last_level"]
+    k = max(last["direction"], key=lambda n: abs(last["direction"][n]))
+    mc = sub.get("monte_carlo_samples_for_same_cov")
+    if sub["bound"]:
+        return (
+            f"  Subset simulation ({sub['evaluations']} retrievals, {len(sub['levels'])} "
+            f"levels) reached no failure: its deepest level, P(g <= {sub['thresholds'][-1]:.3f}"
+            f" N) = {_fmt(sub['p'])} (upper 95 % {_fmt(sub['high'])}), bounds P(failure) from "
+            f"above; the lowest margin seen is {last['lowest_margin_N']:.3f} N at |u| = "
+            f"{last['lowest_radius']:.2f}, the deepest level leaning on {k} "
+            f"(direction cosine {last['direction'][k]:+.2f}).\n"
+        )
+    return (
+        f"  Subset simulation: P = {_fmt(sub['p'])} [{_fmt(sub['low'])}, {_fmt(sub['high'])}] "
+        f"from {sub['evaluations']} retrievals (CoV {_fmt(sub['cov'], '.2f')} to "
+        f"{_fmt(sub['cov_conservative'], '.2f')}; plain Monte Carlo would need ~"
+        f"{_fmt(mc, '.2g')} for the conservative one); its failures lean on {k} "
+        f"(direction cosine {last['direction'][k]:+.2f}).\n"
+    )
+
+
+def _subset_lines(sub: dict) -> str:
+    st = sub["settings"]
+    what = "upper estimate (no failure reached)" if sub["bound"] else "estimate"
+    levels = "; ".join(
+        f"b{k + 1} = {lv['threshold']:+.3f} N (acceptance {lv['acceptance']:.2f}, "
+        f"gamma {lv['gamma']:.1f})"
+        for k, lv in enumerate(sub["levels"])
+    )
+    return (
+        f"- subset simulation: N = {st['samples']} per level, p0 = {st['p0']}, "
+        f"{sub['evaluations']} retrievals ({sub['undetermined']} undetermined), "
+        f"{_fmt(sub.get('seconds'), '.0f')} s; {what} P = {_fmt(sub['p'])} "
+        f"[{_fmt(sub['low'])}, {_fmt(sub['high'])}], CoV {_fmt(sub['cov'], '.2f')} "
+        f"(uncorrelated levels) to {_fmt(sub['cov_conservative'], '.2f')} (fully correlated); "
+        f"levels: {levels or 'none'}.\n"
+    )
+
+
+def _agreement_subset(sub: dict, other: dict, name: str) -> str:
+    overlap = sub["low"] <= other["high"] and other["low"] <= sub["high"]
+    ratio = sub["p"] / other["p"] if other["p"] > 0 else math.inf
+    return (
+        f"- subset simulation against {name}: ratio {_fmt(ratio, '.2f')}; 95 % intervals "
+        f"{'overlap' if overlap else 'do not overlap'}: the estimates "
+        f"{'agree' if overlap else 'DISAGREE'}.\n"
+    )
+
+
 def _forward_runs(f: dict) -> int:
     """FORM's forward runs: one per gradient evaluation (the exact margin) and the rays."""
     if "forward_runs" in f:
@@ -267,12 +386,14 @@ interrupted, and a finished FORM stage is reused):
 ```
 S2=examples/sweeps/fig2-dispersions-qs.toml; S4=examples/sweeps/fig4-dispersions.toml
 T2=docs/figures/tuning/fig2/summary.json; T4=docs/figures/tuning/fig4/summary.json
-tether-jax reliability $S4 --label fig4-paper --iterations 8 --samples 500 --chunk 64
-tether-jax reliability $S4 --label fig4-tuned --values $T4 --iterations 8 --samples 500 --chunk 64
+SUB="--subset 200 --subset-p0 0.2 --subset-levels 8"
+tether-jax reliability $S4 --label fig4-paper --iterations 8 --samples 500 --chunk 64 $SUB
+tether-jax reliability $S4 --label fig4-tuned --values $T4 --iterations 8 --samples 500 \\
+    --chunk 64 $SUB
 tether-jax reliability $S2 --label fig2-paper --iterations 8 --samples 500 --monte-carlo 500
 tether-jax reliability $S2 --label fig2-tuned --values $T2 --iterations 8 --samples 500
 tether-jax reliability $S2 --label fig2-tuned-floor0.77 --values $T2 --tension-floor 0.77 \\
-    --iterations 8 --samples 500 --monte-carlo 1200
+    --iterations 8 --samples 500 --monte-carlo 1200 --subset 500 --subset-p0 0.1
 tether-jax reliability-report out/reliability/*/result.json       # this page
 ```
 
@@ -280,7 +401,10 @@ The tuned gains are those of docs/tuning.md (`--values` reads the "tuned" table)
 analyses check importance sampling against independent plain Monte Carlo: the paper's
 Fig. 2 gains, where failures are common (P ~ 0.4), and the tuned Fig. 2 gains against a
 0.77 N floor instead of 0.2 N, a case with P ~ 1e-2 (the floor, rather than a milder
-dispersion, moves P there: the inputs' laws stay those of the spec).
+dispersion, moves P there: the inputs' laws stay those of the spec); the second is also
+estimated by subset simulation, the method run on Fig. 4, where FORM finds no failure
+region. The analyses without a subset-simulation column entry are those of an earlier
+version of the code (same margin, model and FORM; the page keeps their summaries).
 
 ## Method
 
@@ -331,6 +455,26 @@ the upper end is the rule of three on the sampling density (a heuristic). "MC sa
 for the same CoV" is (1 - P) / (P CoV^2), what plain Monte Carlo would need for the same
 relative error.
 
+**Subset simulation** (Au and Beck 2001; the adaptive conditional sampler of Papaioannou,
+Betz, Zwirglmaier and Straub 2015), for margins where FORM finds no failure region:
+P(g <= 0) = P(g <= b_1) prod_k P(g <= b_k+1 | g <= b_k). Level 0 draws N points of the
+spec's laws (as u); each level keeps the N p0 lowest exact margins (b = the p0 quantile)
+and runs one Markov chain of 1 / p0 states from each: the proposal v = rho u + sigma xi
+(rho = sqrt(1 - sigma^2), per input) leaves the standard normal invariant, so a
+candidate is accepted exactly when g(v) <= b, and sigma adapts to 44 % acceptance. All
+chains advance together, one batch of N p0 forward runs per step, over every core. It
+stops at the level where N p0 or more samples fail (P = p0^k N_F / N), or after the last
+level: then no sample failed, and P(failure) <= P(g <= b_K) = p0^K, an upper estimate
+with its interval, not a zero. The coefficient of variation is Au and Beck's: per level
+delta_k^2 = (1 - p_k) / (N p_k) (1 + gamma_k), gamma_k from the chains' correlation;
+levels taken as uncorrelated give sqrt(sum delta_k^2) (a lower bound of the true CoV),
+fully correlated sum delta_k (an upper bound), and the 95 % interval is log-normal from
+the latter. It uses the exact margin only (no gradient, no design point); the estimator's
+bias is O(1/N). Checked in `tests/test_reliability.py` against exact probabilities
+(linear limit states at P = 6e-3 to 2e-8, two failure regions, a margin that never
+fails) and here against importance sampling and plain Monte Carlo. "Which inputs drive
+failure" comes from the deepest level's samples: the direction of their mean.
+
 """
 
 
@@ -355,12 +499,13 @@ def render(summaries: list[dict], report: Path, figures: Path) -> str:
         "P importance [95 %] (failures/samples)",
         "CoV",
         "P plain MC [95 %]",
+        "P subset simulation [95 %]",
         "FORM cost: gradient + forward runs",
         "MC samples for the same CoV",
     )
     parts.append(table(header, [_row(s) for s in summaries]))
     parts.append("\n")
-    parts.extend(_finding(s) for s in summaries)
+    parts.extend(_finding(s) + _subset_finding(s) for s in summaries)
     parts.append("\n")
     for s in summaries:
         lab = s["label"]
@@ -397,8 +542,14 @@ def render(summaries: list[dict], report: Path, figures: Path) -> str:
                     f"{_fmt(e['effective_samples'], '.1f')}, {_fmt(r['seconds'], '.0f')} s; "
                     f"minimum tension quantiles [N] {json.dumps(q)}\n"
                 )
+        if "subset" in s:
+            parts.append(_subset_lines(s["subset"]))
         if "estimate" in s.get("importance", {}) and "monte_carlo" in s:
             parts.append(_agreement(s["importance"]["estimate"], s["monte_carlo"]["estimate"]))
+        if "subset" in s and not s["subset"]["bound"]:
+            for k, name in (("monte_carlo", "plain Monte Carlo"), ("importance", "importance")):
+                if "estimate" in s.get(k, {}):
+                    parts.append(_agreement_subset(s["subset"], s[k]["estimate"], name))
         rows = _importance_rows(s)
         if rows:
             what = (
@@ -411,7 +562,7 @@ def render(summaries: list[dict], report: Path, figures: Path) -> str:
             parts.append(
                 table(("input", "alpha", "alpha^2", "median (SI)", "design point (SI)"), rows)
             )
-        for name in ("search.png", "cloud.png"):
+        for name in ("search.png", "cloud.png", "subset.png"):
             p = figures / lab / name
             if p.exists():
                 parts.append(f"\n![{lab} {name[:-4]}]({os.path.relpath(p, report.parent)})\n")
@@ -437,6 +588,7 @@ def write_report(results: list[Path], report: Path, figures: Path) -> Path:
         d.mkdir(parents=True, exist_ok=True)
         plot_search(r, d / "search.png")
         plot_cloud(r, d / "cloud.png")
+        plot_subset(r, d / "subset.png")
         write_bytes_atomic(d / "summary.json", json.dumps(condense(r), indent=1).encode())
     summaries = [json.loads(p.read_text()) for p in sorted(figures.glob("*/summary.json"))]
     text = render(summaries, report, figures)
