@@ -16,6 +16,11 @@
   natural frequencies converge with (n, p) to an independent bead model
   (tests/reference_beads.py) at 100 km, 10 km and 250 m.
 * jax.vmap and jax.grad.
+* Retrievals (`assumed_modes_system`, `solve.simulate_assumed_modes`): at (2, 2) and
+  zero elastic amplitude the field equals A1-A8's with thrusters, drag and closed-loop
+  length laws; the subsatellite forces are Eq. 8's; the eta''(q'') coupling solves the
+  residual; the paper view and end strains by hand; unsupported options refused; a
+  retrieval window under vmap equals the loop, and its gradient central differences.
 """
 
 from __future__ import annotations
@@ -31,8 +36,22 @@ import reference_beads as beads
 import reference_lagrangian as ref
 from test_lagrangian import PAPER, documented_omissions
 
-from tether_jax.model import ModelOptions, NDGroups, paper_params, residual
+from tether_jax import get_scenario
+from tether_jax.model import (
+    ETA,
+    ModelOptions,
+    NDGroups,
+    System,
+    control_forces,
+    force_scale,
+    orbit_at,
+    paper_params,
+    residual,
+)
 from tether_jax.model import assumed_modes as am
+from tether_jax.model import assumed_modes_system as ams
+from tether_jax.model import initial_state as paper_state
+from tether_jax.model import vector_field as paper_field
 
 MC = am.ModeCounts
 
@@ -493,3 +512,187 @@ def test_reel_in_terms_of_a1_a8(group):
         err = [float(jnp.abs(f(a * el, qdd0, q0, qd0, ep, epp)).max()) for a in amps]
         slope = np.polyfit(np.log(amps), np.log(err), 1)[0]
         assert 1.99 < slope < 2.01, (err, slope)
+
+
+# ---- retrievals: thrusters, drag and length schedules (assumed_modes_system) ---------
+
+
+def _system(name, **params):
+    sc = get_scenario(name)
+    return sc, System(paper_params(**params), sc.control, sc.schedule, sc.options)
+
+
+@pytest.mark.parametrize(
+    "name, L",
+    [("fig4", 15e3), ("fig4", 50e3), ("fig2", 30e3), ("fig3", 5e3)],
+    ids=["fig4-thrusters", "fig4-eq17", "fig2", "fig3-eq18"],
+)
+def test_retrieval_field_at_2_2_equals_a1_a8_without_elastic_amplitude(name, L):
+    """n = p = 2, zero elastic amplitudes, pitch and roll off the vertical with rates:
+    the thrusters (saturated Eqs. 13/15/16 below L_on), the subsatellite's drag and the
+    closed-loop length laws (Eq. 17 at 50 km: eta' depends on the state, so eta''
+    depends on q'') give the q'' of A1-A8 to round-off (measured < 1e-13)."""
+    _, sys = _system(name)
+    modes = MC(2, 2)
+    eta = math.log(L / sys.params.L_initial)
+    q8 = jnp.array([math.pi + 0.2, 0.05, 0, 0, 0, 0, 0, 0.0])
+    qd8 = jnp.array([0.01, -0.02, 0, 0, 0, 0, 0, 0.0])
+    y = paper_state(q8, qd8).at[ETA].set(eta)
+    ref_f = np.asarray(paper_field(0.3, y, sys))
+    qdd, eta_p, T = ams.accelerations_and_thrusts(0.3, q8, qd8, jnp.asarray(eta), sys, modes)
+    np.testing.assert_allclose(np.asarray(qdd), ref_f[8:16], rtol=0, atol=1e-12)
+    assert float(eta_p) == pytest.approx(float(ref_f[ETA]), rel=1e-14)
+    if name != "fig4" or L < 20e3:
+        assert np.all(np.abs(np.asarray(T)[:2]) > 0.05)  # the thrusters act here
+
+
+def test_subsatellite_forces_are_eq8_at_2_2():
+    """Q = J_s^T F / (m_s L thetadot^2) of a thrust vector at a state with elastic
+    amplitudes equals Eq. 8's S (`control_forces`) in the alpha and gamma rows and
+    T_c in both C rows (A8 is the C1 row minus the C2 row: S_c2 = 0 there); the
+    transverse rows get nothing (the shapes vanish at the subsatellite)."""
+    _, sys = _system("fig2")
+    modes = MC(2, 2)
+    q = jnp.array([math.pi + 0.3, -0.1, 2e-3, -1e-3, 3e-3, 1e-3, 4e-3, -1e-3])
+    L = 12e3
+    Tn = jnp.array([1.3, -0.7, 0.4])
+    scale = force_scale(sys.params, L, orbit_at(sys.params, 0.0).thetadot)
+    i, j, k = am.frame(q[0], q[1])
+    F = Tn[0] * k + Tn[1] * i + Tn[2] * j
+    Q = np.asarray(ams._subsatellite_jacobian(q, modes).T @ (F / scale))
+    S = np.asarray(control_forces(Tn, q, scale))
+    np.testing.assert_allclose(Q[:2], S[:2], rtol=1e-14)
+    np.testing.assert_allclose(Q[2:6], 0.0, atol=1e-18)
+    np.testing.assert_allclose(Q[6:], [S[6], S[6]], rtol=1e-14)
+
+
+@pytest.mark.parametrize("modes", [MC(2, 2), MC(3, 4)])
+def test_retrieval_accelerations_solve_the_residual(modes):
+    """The rank-one update for eta''(q'') (Eq. 17's closed loop at 50 km) gives the q''
+    at which `retrieval_residual` vanishes, and equals the solve with the residual's
+    Jacobian built by forward mode."""
+    _, sys = _system("fig4")
+    rng = np.random.default_rng(3)
+    q = jnp.asarray(np.concatenate([[math.pi + 0.2, 0.05], rng.normal(size=modes.size - 2) * 1e-3]))
+    qd = jnp.asarray(rng.normal(size=modes.size) * 1e-3)
+    eta = jnp.asarray(math.log(0.5))
+    qdd, _, _ = ams.accelerations_and_thrusts(0.2, q, qd, eta, sys, modes)
+    r = ams.retrieval_residual(0.2, q, qd, eta, sys, modes)
+    zero = jnp.zeros_like(q)
+    direct = jnp.linalg.solve(jax.jacfwd(r)(zero), -r(zero))
+    np.testing.assert_allclose(np.asarray(qdd), np.asarray(direct), rtol=1e-10, atol=1e-14)
+    assert float(jnp.max(jnp.abs(r(qdd)))) < 1e-10 * float(jnp.max(jnp.abs(r(zero))))
+
+
+def test_paper_view_and_end_strains():
+    """The view keeps alpha, gamma, the first two modes per plane and C1, and sums the
+    higher longitudinal modes into C2 (C1 + C2 = the subsatellite's stretch); the end
+    strains at (2, 2) are `model.end_strains`; at (3, 3), eps(1) = C1 + 3 C2 + 5 C3 plus
+    the bowing term."""
+    from tether_jax.model import end_strains as paper_strains
+
+    q = jnp.array([3.0, 0.1, 1e-3, 2e-3, 3e-3, -1e-3, 4e-3, 5e-4])
+    np.testing.assert_allclose(
+        np.asarray(ams.end_strains(q, MC(2, 2))), np.asarray(paper_strains(q)), rtol=1e-14
+    )
+    m = MC(3, 3)
+    q3 = jnp.array([3.0, 0.1, 1e-3, 2e-3, 5e-4, 3e-3, -1e-3, 2e-4, 4e-3, 5e-4, -2e-4])
+    v = np.asarray(ams.paper_view(q3, m))
+    np.testing.assert_allclose(v, [3.0, 0.1, 1e-3, 2e-3, 3e-3, -1e-3, 4e-3, 3e-4], rtol=1e-14)
+    e0, e1 = (float(e) for e in ams.end_strains(q3, m))
+    s0 = math.sqrt(2) * math.pi * np.array([1, 2, 3])  # dphi_m(0)
+    s1 = s0 * np.array([-1, 1, -1])  # dphi_m(1)
+    A, B = np.array([1e-3, 2e-3, 5e-4]), np.array([3e-3, -1e-3, 2e-4])
+    assert e0 == pytest.approx(4e-3 + 0.5 * ((s0 @ A) ** 2 + (s0 @ B) ** 2), rel=1e-13)
+    bow1 = 0.5 * ((s1 @ A) ** 2 + (s1 @ B) ** 2)
+    assert e1 == pytest.approx(4e-3 + 3 * 5e-4 + 5 * -2e-4 + bow1, rel=1e-13)
+    y0 = ams.initial_state(jnp.arange(8.0), -jnp.arange(8.0), m)
+    np.testing.assert_allclose(np.asarray(ams.paper_view(y0[: m.size], m)), np.arange(8.0))
+    assert y0.shape == (ams.state_size(m),) and float(y0[m.size + 9]) == -7.0
+
+
+def test_unsupported_options_are_refused():
+    """An eccentric orbit, the tether's drag, Kelvin-Voigt and the quasi-static model:
+    a ValueError naming what is not modelled, before any compute."""
+    from tether_jax.solve import simulate_assumed_modes
+
+    sc = get_scenario("fig4")
+    cases = [
+        (paper_params(eccentricity=0.01), sc, "circular"),
+        (paper_params(), get_scenario("fig4", options=ModelOptions(tether_drag=True)), "drag"),
+        (paper_params(), get_scenario("fig4", options=ModelOptions(kelvin_voigt=True)), "Kelvin"),
+        (
+            paper_params(),
+            get_scenario("fig4", options=ModelOptions(longitudinal="quasi_static")),
+            "quasi_static",
+        ),
+    ]
+    for params, scenario, needle in cases:
+        with pytest.raises(ValueError, match=needle):
+            simulate_assumed_modes(params, scenario, MC(2, 2))
+    with pytest.raises(ValueError, match="ModeCounts"):
+        simulate_assumed_modes(paper_params(), sc, (2, 2))
+
+
+# a short window of Fig. 2 (thrusters on from the start), tight tolerances
+_WINDOW = 0.05
+
+
+def _window_cfg():
+    from tether_jax.solve import SolverConfig
+
+    return SolverConfig(rtol=1e-10, atol=1e-12, max_steps=4000)
+
+
+def _tight_cfg():
+    from tether_jax.solve import SolverConfig
+
+    return SolverConfig(rtol=1e-12, atol=1e-14, max_steps=20000)
+
+
+def test_retrieval_window_under_vmap_equals_the_loop():
+    """`assumed_modes_state_at` of three initial pitch angles, vmapped, equals three
+    separate calls to 1e-7 relative (measured 3e-9: not bit for bit, as rounding in the
+    vectorized error norm moves the adaptive steps; rtol is 1e-10 here)."""
+    import equinox as eqx
+
+    from tether_jax.solve import assumed_modes_state_at
+
+    sc = get_scenario("fig2")
+    modes = MC(3, 2)
+    alphas = jnp.array([3.3, 3.4, 3.5])
+    f = jax.jit(
+        lambda a: assumed_modes_state_at(
+            paper_params(),
+            eqx.tree_at(lambda s: s.q0, sc, sc.q0.at[0].set(a)),
+            modes,
+            _WINDOW,
+            _window_cfg(),
+        )
+    )
+    batch = np.asarray(jax.vmap(f)(alphas))
+    loop = np.stack([np.asarray(f(a)) for a in alphas])
+    np.testing.assert_allclose(batch, loop, rtol=1e-7, atol=1e-12)
+    assert np.all(batch[:, -3:].sum(axis=1) > 0)  # impulse accumulated in the window
+
+
+def test_retrieval_window_gradient_matches_central_differences():
+    """d(total impulse at theta = 0.05)/d m_s through the diffrax solve of the
+    assumed-modes retrieval ((3, 2) modes, Fig. 2) against central differences
+    (h = 1e-4 m_s).  Measured: 1.0e-5 relative at rtol = 1e-12 (1.2e-4 at 1e-10: the
+    gradient is that of the discrete solve, and the gap falls with the tolerance)."""
+    from tether_jax.solve import assumed_modes_state_at
+
+    sc = get_scenario("fig2")
+    modes = MC(3, 2)
+
+    @jax.jit
+    def impulse(m_s):
+        y = assumed_modes_state_at(paper_params(m_s=m_s), sc, modes, _WINDOW, _tight_cfg())
+        return jnp.sum(y[-3:])
+
+    m0 = 170.0
+    g = float(jax.grad(impulse)(m0))
+    h = 1e-4 * m0
+    fd = (float(impulse(m0 + h)) - float(impulse(m0 - h))) / (2 * h)
+    assert g == pytest.approx(fd, rel=3e-5) and abs(g) > 1.0

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import sys
 
-from . import _optimal, _reliability, _simulate, _sweep, _tune
+from . import _modes, _optimal, _reliability, _simulate, _sweep, _tune
 from ._args import CLIError, Parser
 
 
@@ -20,8 +20,9 @@ def build_parser() -> Parser:
 
     Returns:
         The `Parser` with the subcommands `simulate`, `modes`, `reproduce`, `sweep`,
-        `report`, `tune`, `tune-report`, `reliability`, `reliability-report`, `optimal`
-        and `optimal-report`, each with its handler as `func`.
+        `report`, `tune`, `tune-report`, `reliability`, `reliability-report`, `optimal`,
+        `optimal-report`, `mode-study` and `mode-study-report`, each with its handler as
+        `func`.
     """
     p = Parser(prog="tether-jax", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True, parser_class=Parser)
@@ -30,6 +31,7 @@ def build_parser() -> Parser:
     _tune.add_commands(sub)
     _reliability.add_commands(sub)
     _optimal.add_commands(sub)
+    _modes.add_commands(sub)
     return p
 
 

@@ -61,7 +61,7 @@ from ._linalg import (
     solve_unrolled,
 )
 from ._longitudinal import AbstractLongitudinalModel
-from ._options import ModelOptions
+from ._options import SLACK_CRITERIA, ModelOptions
 from ._outputs import (
     end_strain_envelope,
     outputs,
@@ -153,6 +153,7 @@ __all__ = [
     "L_ON_ALWAYS",
     "MODELS",
     "ModelOptions",
+    "SLACK_CRITERIA",
     "N_PHASE",
     "N_STATE",
     "NDGroups",

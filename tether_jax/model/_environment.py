@@ -148,12 +148,8 @@ def aerodynamic_forces(p: Params, orbit: Orbit, theta, q, qd, eta_p, L, opt: Mod
     """
     kin = _kinematics(p, orbit, theta, q, qd, eta_p, L)
     i, j, k = kin["i"], kin["j"], kin["k"]
-    ell, thetadot = kin["ell"], kin["thetadot"]
-    # subsatellite: r = ell j; inertial velocity seen in the rotating orbital frame
-    v_s = kin["ell_dot"] * j + ell * kin["dj_dt"] + thetadot * _cross_x0(ell * j)
-    v_r, h = _relative_velocity(p, kin, ell * j, v_s)
-    speed = jnp.sqrt(jnp.sum(v_r**2) + 1e-30)
-    force = -0.5 * atmospheric_density(h) * p.drag_coefficient * p.projected_area * speed * v_r
+    thetadot = kin["thetadot"]
+    force = _subsatellite_drag(p, kin)
     scale = p.m_s * L * thetadot**2  # Eq. 9
     Fi, Fj, Fk = (jnp.dot(force, e) / scale for e in (i, j, k))
     cs, cg = kin["cs"], jnp.cos(q[1])
@@ -162,6 +158,37 @@ def aerodynamic_forces(p: Params, orbit: Orbit, theta, q, qd, eta_p, L, opt: Mod
     if opt.tether_drag:
         P = P + _tether_drag_forces(p, kin, q, L)
     return P
+
+
+def _subsatellite_drag(p: Params, kin):
+    ell, thetadot, j = kin["ell"], kin["thetadot"], kin["j"]
+    # subsatellite: r = ell j; inertial velocity seen in the rotating orbital frame
+    v_s = kin["ell_dot"] * j + ell * kin["dj_dt"] + thetadot * _cross_x0(ell * j)
+    v_r, h = _relative_velocity(p, kin, ell * j, v_s)
+    speed = jnp.sqrt(jnp.sum(v_r**2) + 1e-30)
+    return -0.5 * atmospheric_density(h) * p.drag_coefficient * p.projected_area * speed * v_r
+
+
+def subsatellite_drag(p: Params, orbit: Orbit, theta, q, qd, eta_p, L):
+    """The drag force on the subsatellite [N], orbital-frame components (x0, y0, z0).
+
+    The force whose generalized components are the subsatellite terms of
+    `aerodynamic_forces`; it depends on the subsatellite's position and velocity only
+    (alpha, gamma, C1 + C2 and their rates, eta', L).
+
+    Args:
+        p: the physical parameters.
+        orbit: the shuttle's orbit at theta.
+        theta: true anomaly [rad].
+        q: the coordinates (8,).
+        qd: q' (8,).
+        eta_p: eta'.
+        L: the unstretched length [m].
+
+    Returns:
+        The force (3,) [N].
+    """
+    return _subsatellite_drag(p, _kinematics(p, orbit, theta, q, qd, eta_p, L))
 
 
 def _tether_drag_forces(p: Params, kin, q, L):

@@ -17,6 +17,9 @@ from ._validate import is_concrete
 # name; `register_model` adds a user's)
 LONGITUDINAL_MODELS: list[str] = ["full", "quasi_static"]
 
+# the values of ModelOptions.slack_criterion
+SLACK_CRITERIA = ("end_strain", "c1", "linear")
+
 
 class ModelOptions(eqx.Module):
     """Selects corrected or printed forms of the ambiguous coefficients of A2-A8.
@@ -76,7 +79,7 @@ class ModelOptions(eqx.Module):
             raise ValueError("ModelOptions.a4_a6_eta_coefficient must be 3 or 4")
         if self.a8_length_constant not in (0.25, 0.5):
             raise ValueError("ModelOptions.a8_length_constant must be 0.25 or 0.5")
-        if self.slack_criterion not in ("end_strain", "c1", "linear"):
+        if self.slack_criterion not in SLACK_CRITERIA:
             raise ValueError("ModelOptions.slack_criterion must be 'end_strain', 'c1' or 'linear'")
 
         if self.longitudinal not in LONGITUDINAL_MODELS:

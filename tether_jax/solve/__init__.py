@@ -1,7 +1,14 @@
 """Integrating the model with diffrax: `simulate` (one retrieval, with progress),
 `simulate_batch` (vmapped), the pure `solve`, and what they report: `Result`, `Status`,
-the summary and history schemas (docs/architecture.md)."""
+the summary and history schemas (docs/architecture.md); `simulate_assumed_modes`, a
+retrieval with the assumed-modes tether of any number of modes."""
 
+from ._assumed_modes import (
+    ASSUMED_MODES_SUMMARY_NAMES,
+    AssumedModesRun,
+    assumed_modes_state_at,
+    simulate_assumed_modes,
+)
 from ._diffrax_compat import resolve_root_finder_tols
 from ._events import make_event, retrieval_events, root_tol_for
 from ._monitor import (
@@ -30,6 +37,8 @@ from ._solvers import GRAD_SOLVERS, SOLVERS, LoopedDopri5, LoopedDopri8, LoopedT
 from ._status import Status
 
 __all__ = [
+    "ASSUMED_MODES_SUMMARY_NAMES",
+    "AssumedModesRun",
     "Carry",
     "FLOOR_REGION_M",
     "GRAD_SOLVERS",
@@ -50,6 +59,7 @@ __all__ = [
     "SolverConfig",
     "Status",
     "as_solver",
+    "assumed_modes_state_at",
     "float_leaves_as_arrays",
     "inputs_valid",
     "make_event",
@@ -58,6 +68,7 @@ __all__ = [
     "retrieval_events",
     "root_tol_for",
     "simulate",
+    "simulate_assumed_modes",
     "simulate_batch",
     "solve",
     "stack",
