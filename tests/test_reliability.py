@@ -609,3 +609,32 @@ def test_analyze_reuses_a_form_stage_only_for_the_same_inputs_settings_and_code(
     assert len(calls) == 3  # other code
     rel.analyze(spec, tmp_path, values={"gains.K_c": 0.5}, settings=settings, progress=False)
     assert len(calls) == 4  # other inputs
+
+
+def test_committed_page_is_what_the_committed_summaries_render():
+    """docs/reliability.md equals `reliability-report`'s rendering of
+    docs/figures/reliability/*/summary.json (no stale page after an analysis or a code
+    change), and every summary with a subset simulation is internally consistent: P is
+    the product of its levels' p (times the last level's failure fraction when failures
+    were reached), and a bound has low = 0."""
+    import json
+    from pathlib import Path
+
+    from tether_jax.reports.reliability_doc import render
+
+    root = Path(__file__).resolve().parents[1]
+    figures = root / "docs" / "figures" / "reliability"
+    summaries = [json.loads(p.read_text()) for p in sorted(figures.glob("*/summary.json"))]
+    assert summaries, "no committed reliability summary"
+    report = root / "docs" / "reliability.md"
+    assert report.read_text() == render(summaries, report, figures), (
+        "run `tether-jax reliability-report` and commit"
+    )
+    subsets = [s["subset"] for s in summaries if "subset" in s]
+    assert subsets, "no committed subset simulation"
+    for sub in subsets:
+        levels = math.prod(lv["p"] for lv in sub["levels"])
+        if sub["bound"]:
+            assert sub["p"] == pytest.approx(levels, rel=1e-12) and sub["low"] == 0.0
+        else:
+            assert 0 < sub["p"] <= levels and sub["low"] < sub["p"] < sub["high"]

@@ -193,7 +193,8 @@ def _subset_cell(sub: dict | None) -> str:
     if not sub:
         return "not run"
     rng = f"[{_fmt(sub['low'])}, {_fmt(sub['high'])}]"
-    n = f"({len(sub['levels'])} levels, {sub['evaluations']} runs)"
+    k = len(sub["levels"])
+    n = f"({k} level{'' if k == 1 else 's'}, {sub['evaluations']} runs)"
     if sub["bound"]:
         return f"<= {_fmt(sub['p'])} (upper 95 %: {_fmt(sub['high'])}) {n}"
     return f"{_fmt(sub['p'])} {rng} {n}"
@@ -269,14 +270,17 @@ def _finding(s: dict) -> str:
         top = f"; {lead} {k} (alpha^2 = {d['alpha'][k] ** 2:.2f})"
     imp = s.get("importance", {})
     if "skipped" in imp:
+        note = (
+            " (subset simulation, next line, searches every direction)" if s.get("subset") else ""
+        )
         lows = [min(m for m in x["ray"]["margin"] if m is not None) for x in f["design_points"]]
         return (
             f"- **{s['label']}**: no failure found. The exact margin stays between "
             f"{min(lows):.3f} N and {f['g_median_N']:.3f} N (median) along every ray out to "
-            f"|u| = {imp['searched_radius']:g}{top}. No probability or interval is "
-            f"claimed: a failure region, if any, lies beyond |u| = "
+            f"|u| = {imp['searched_radius']:g}{top}. FORM and importance sampling claim no "
+            f"probability: a failure region, if any, lies beyond |u| = "
             f"{imp['searched_radius']:g} along the {len(f['design_points'])} rays searched, "
-            f"or in a direction not searched.\n"
+            f"or in a direction not searched{note}.\n"
         )
     e = imp.get("estimate")
     if not e:
