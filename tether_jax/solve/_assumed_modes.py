@@ -57,24 +57,37 @@ def _events(sys: System, modes: am.ModeCounts):
     return make_event((reached, slack), EVENT_ROOT_TOL)
 
 
-@eqx.filter_jit
-def _solve_steps(params, scenario, cfg, modes: am.ModeCounts, max_steps: int):
+def _diffeqsolve(params, scenario, cfg, modes: am.ModeCounts, t1, solver, saveat, **kw):
+    """The one diffrax solve of an assumed-modes retrieval from the scenario's start."""
     sys = _system(params, scenario)
-    y0 = ams.initial_state(scenario.q0, scenario.qd0, modes)
-    t1 = cfg.t1_factor * scenario.schedule.nominal_theta(params)
-    pid = diffrax.PIDController(rtol=cfg.rtol, atol=cfg.atol)
-    sol = diffrax.diffeqsolve(
+    return diffrax.diffeqsolve(
         diffrax.ODETerm(_field(modes)),
-        as_solver(cfg.solver),
+        solver,
         t0=0.0,
         t1=t1,
         dt0=_DT0,
-        y0=y0,
+        y0=ams.initial_state(scenario.q0, scenario.qd0, modes),
         args=sys,
-        saveat=diffrax.SaveAt(steps=True),
-        stepsize_controller=pid,
+        saveat=saveat,
+        stepsize_controller=diffrax.PIDController(rtol=cfg.rtol, atol=cfg.atol),
+        max_steps=cfg.max_steps,
+        **kw,
+    )
+
+
+@eqx.filter_jit
+def _solve_steps(params, scenario, cfg, modes: am.ModeCounts):
+    t1 = cfg.t1_factor * scenario.schedule.nominal_theta(params)
+    sys = _system(params, scenario)
+    sol = _diffeqsolve(
+        params,
+        scenario,
+        cfg,
+        modes,
+        t1,
+        as_solver(cfg.solver),
+        diffrax.SaveAt(steps=True),
         event=_events(sys, modes),
-        max_steps=max_steps,
         throw=False,
     )
     ev = sol.event_mask
@@ -178,7 +191,7 @@ def simulate_assumed_modes(
         raise ValueError(f"modes must be an assumed_modes.ModeCounts, got {modes!r}")
     cfg = cfg or SolverConfig()
     ams.check_supported(_system(params, scenario))
-    status, ts, ys, steps = _solve_steps(params, scenario, cfg, modes, cfg.max_steps)
+    status, ts, ys, steps = _solve_steps(params, scenario, cfg, modes)
     ts, ys = np.asarray(ts), np.asarray(ys)
     keep = np.isfinite(ts)
     ts, ys = ts[keep], ys[keep]
@@ -272,19 +285,14 @@ def assumed_modes_state_at(
         eta, the time [s] and the impulses [N s].
     """
     cfg = cfg or SolverConfig()
-    sys = _system(params, scenario)
-    y0 = ams.initial_state(scenario.q0, scenario.qd0, modes)
-    sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(_field(modes)),
+    sol = _diffeqsolve(
+        params,
+        scenario,
+        cfg,
+        modes,
+        theta1,
         as_solver(cfg.solver, differentiable=True),
-        t0=0.0,
-        t1=theta1,
-        dt0=_DT0,
-        y0=y0,
-        args=sys,
-        saveat=diffrax.SaveAt(t1=True),
-        stepsize_controller=diffrax.PIDController(rtol=cfg.rtol, atol=cfg.atol),
-        max_steps=cfg.max_steps,
+        diffrax.SaveAt(t1=True),
         adjoint=diffrax.RecursiveCheckpointAdjoint(),
     )
     return sol.ys[-1]
