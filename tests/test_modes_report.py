@@ -68,11 +68,20 @@ def test_committed_page_is_what_the_committed_studies_render():
         (["mode-study", "fig9"], "unknown scenario"),
         (["mode-study", "fig4", "--counts", "2y2"], "NxP"),
         (["mode-study", "fig4", "--counts", "0x2"], ">= 1"),
+        (["mode-study-report", "no-such-study.json"], "no such mode study file"),
+        (["mode-study-report", "README.md"], "not JSON"),
+        (["reliability-report", "docs/figures/modes/fig4.json"], "not a tether-jax reliability"),
     ],
 )
-def test_mode_study_refuses_bad_input_in_one_line(args, needle):
+def test_mode_study_and_report_commands_refuse_bad_input_in_one_line(args, needle):
+    """An unknown scenario, malformed mode counts, and a report input that is missing,
+    not JSON or of another kind: one line on stderr, exit code 2, no traceback."""
     r = subprocess.run(
-        [sys.executable, "-m", "tether_jax.cli", *args], capture_output=True, text=True, timeout=120
+        [sys.executable, "-m", "tether_jax.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
     )
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert r.returncode == 2 and len(lines) == 1 and needle in lines[0], r.stderr

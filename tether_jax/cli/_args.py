@@ -241,3 +241,32 @@ def read_values(path, option: str) -> dict[str, float]:
             f"{option} {path}: expected a table {{field: number}} (or one under 'tuned')"
         )
     return {str(k): float(v) for k, v in d.items()}
+
+
+def check_result_files(paths, fmt: str, what: str) -> list:
+    """The input files of a `*-report` command, each checked to be a JSON file of the
+    expected "format".
+
+    Args:
+        paths: the file names given.
+        fmt: the expected value of the file's "format" key.
+        what: what such a file is, for the message (e.g. "optimal-thrust study").
+
+    Returns:
+        The paths as `Path`s.
+
+    Raises:
+        CLIError: a missing file, one that is not JSON, or one of another format.
+    """
+    out = []
+    for p in map(Path, paths):
+        if not p.is_file():
+            raise CLIError(f"{p}: no such {what} file")
+        try:
+            data = json.loads(p.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            raise CLIError(f"{p}: not JSON (expected a tether-jax {what})") from None
+        if not isinstance(data, dict) or data.get("format") != fmt:
+            raise CLIError(f"{p}: not a tether-jax {what}")
+        out.append(p)
+    return out

@@ -13,7 +13,14 @@ import sys
 from pathlib import Path
 
 from ..model import SCENARIOS, SLACK_CRITERIA
-from ..reports.modes_doc import DEFAULT_COUNTS, run_study, study_name, write_report
+from ..reports.modes_doc import (
+    DEFAULT_COUNTS,
+    STUDY_FORMAT,
+    run_study,
+    study_name,
+    write_report,
+)
+from ._args import check_result_files
 
 
 def _counts(text: str) -> tuple[tuple[int, int], ...]:
@@ -76,7 +83,8 @@ def cmd_modes_report(args) -> int:
     Returns:
         0.
     """
-    path = write_report([Path(p) for p in args.studies], Path(args.out), Path(args.figures))
+    studies = check_result_files(args.studies, STUDY_FORMAT, "mode study")
+    path = write_report(studies, Path(args.out), Path(args.figures))
     print(f"wrote {path}")
     return 0
 

@@ -11,14 +11,20 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 from pathlib import Path
 
 from .. import optimal
 from ..model import SCENARIOS
 from ..reports.optimal_doc import study_label, write_report
-from ._args import CLIError, nonneg_int, positive_float, positive_int, read_values
+from ._args import (
+    CLIError,
+    check_result_files,
+    nonneg_int,
+    positive_float,
+    positive_int,
+    read_values,
+)
 
 
 def _ints(text: str) -> tuple[int, ...]:
@@ -103,13 +109,9 @@ def cmd_optimal_report(args) -> int:
     Returns:
         0.
     """
-    for p in args.studies:
-        if not Path(p).is_file():
-            raise CLIError(f"{p}: no such study file")
-        if json.loads(Path(p).read_text()).get("format") != optimal.STUDY_FORMAT:
-            raise CLIError(f"{p}: not a tether-jax optimal-thrust study")
+    studies = check_result_files(args.studies, optimal.STUDY_FORMAT, "optimal-thrust study")
     path = write_report(
-        [Path(p) for p in args.studies],
+        studies,
         Path(args.out),
         Path(args.figures),
         Path(args.benchmark) if args.benchmark else None,

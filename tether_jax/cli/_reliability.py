@@ -12,11 +12,18 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from ..reliability import FormSettings, ReliabilitySettings, SubsetSettings, analyze
+from ..reliability import (
+    RESULT_FORMAT,
+    FormSettings,
+    ReliabilitySettings,
+    SubsetSettings,
+    analyze,
+)
 from ..reports.reliability_doc import write_report
 from ..tuning import GradConfig, Objective
 from ._args import (
     add_cpu_devices,
+    check_result_files,
     default_cpu_devices,
     finite_float,
     nonneg_int,
@@ -104,7 +111,8 @@ def cmd_reliability_report(args) -> int:
     Returns:
         0.
     """
-    path = write_report([Path(p) for p in args.results], Path(args.out), Path(args.figures))
+    results = check_result_files(args.results, RESULT_FORMAT, "reliability result")
+    path = write_report(results, Path(args.out), Path(args.figures))
     print(f"wrote {path}")
     return 0
 
