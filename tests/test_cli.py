@@ -183,7 +183,7 @@ def test_sweep_command_splits_the_cpu_before_jax_starts(tmp_path):
         (["optimal", "fig2", "--starts", "paper,best"], "takes some of paper,zero,random"),
         (["optimal", "fig2", "--grids", "12,1"], "at least 2 knots"),
         (["optimal", "fig2", "--knots", "0"], "--knots"),
-        (["optimal-report", "no-such-study.json"], "no such study file"),
+        (["optimal-report", "no-such-study.json"], "no such optimal-thrust study file"),
     ],
 )
 def test_optimal_bad_input_is_one_line_and_exit_2_before_any_compute(capsys, argv, message):
