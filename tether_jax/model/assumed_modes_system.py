@@ -43,7 +43,7 @@ import numpy as np
 from . import assumed_modes as am
 from ._environment import subsatellite_drag, tether_frame
 from ._options import ModelOptions
-from ._params import Params, orbit_at
+from ._params import Params
 from ._state import length
 from ._system import System, apply_limit, context, raw_thrusts
 from ._validate import is_concrete
@@ -195,7 +195,7 @@ def _subsatellite_jacobian(q, modes: am.ModeCounts):
 
 
 def _parts(theta, q, qd, eta, sys: System, modes: am.ModeCounts):
-    """(T, eta', the residual r(q'', eta''), eta''(q'')) at this state."""
+    """(T, the `Context`, the residual r(q'', eta''), eta''(q'')) at this state."""
     p = sys.params
     V = jnp.asarray(view_matrix(modes), dtype=q.dtype)
     q8, qd8 = V @ q, V @ qd
@@ -216,7 +216,7 @@ def _parts(theta, q, qd, eta, sys: System, modes: am.ModeCounts):
     def r(qdd, epp):
         return am.reel_in_residual(qdd, q, qd, ctx.eta_p, epp, nu, omega_c2, modes) - Q
 
-    return T, ctx.eta_p, r, eta_pp, nu
+    return T, ctx, r, eta_pp
 
 
 def retrieval_residual(theta, q, qd, eta, sys: System, modes: am.ModeCounts):
@@ -235,7 +235,7 @@ def retrieval_residual(theta, q, qd, eta, sys: System, modes: am.ModeCounts):
     Returns:
         A function q'' -> residual (size,) (units of m_s L^2 thetadot^2).
     """
-    _, _, r, eta_pp, _ = _parts(theta, q, qd, eta, sys, modes)
+    _, _, r, eta_pp = _parts(theta, q, qd, eta, sys, modes)
     return lambda qdd: r(qdd, eta_pp(qdd))
 
 
@@ -257,14 +257,20 @@ def accelerations_and_thrusts(theta, q, qd, eta, sys: System, modes: am.ModeCoun
     Returns:
         (q'' (size,), eta', T (3,) [N] after saturation and the switch-on).
     """
-    T, eta_p, r, eta_pp, nu = _parts(theta, q, qd, eta, sys, modes)
+    qdd, ctx, T = _accelerations(theta, q, qd, eta, sys, modes)
+    return qdd, ctx.eta_p, T
+
+
+def _accelerations(theta, q, qd, eta, sys: System, modes: am.ModeCounts):
+    """(q'', the `Context`, T): `accelerations_and_thrusts` with the context kept."""
+    T, ctx, r, eta_pp = _parts(theta, q, qd, eta, sys, modes)
     zero = jnp.zeros_like(q)
     e0 = eta_pp(zero)
     r0 = r(zero, e0)
     d = jax.jvp(lambda e: r(zero, e), (e0,), (jnp.ones_like(e0),))[1]  # dr / d eta''
     g = jax.grad(eta_pp)(zero)  # d eta'' / dq''
-    M = am.mass_matrix(q, nu, modes) + jnp.outer(d, g)
-    return jnp.linalg.solve(M, -r0), eta_p, T
+    M = am.mass_matrix(q, ctx.nd.nu, modes) + jnp.outer(d, g)
+    return jnp.linalg.solve(M, -r0), ctx, T
 
 
 def vector_field_and_thrusts(theta, y, sys: System, modes: am.ModeCounts):
@@ -280,23 +286,10 @@ def vector_field_and_thrusts(theta, y, sys: System, modes: am.ModeCounts):
         (dy/dtheta, T (3,) [N]).
     """
     q, qd, eta = unpack(y, modes)
-    qdd, eta_p, T = accelerations_and_thrusts(theta, q, qd, eta, sys, modes)
-    dt = 1.0 / context_thetadot(sys, theta)
-    f = jnp.concatenate([qd, qdd, jnp.stack([eta_p, dt]), jnp.abs(T) * dt])
+    qdd, ctx, T = _accelerations(theta, q, qd, eta, sys, modes)
+    dt = 1.0 / ctx.orbit.thetadot  # the orbit of this evaluation's context
+    f = jnp.concatenate([qd, qdd, jnp.stack([ctx.eta_p, dt]), jnp.abs(T) * dt])
     return f, T
-
-
-def context_thetadot(sys: System, theta):
-    """thetadot [rad/s] of the shuttle's (circular) orbit.
-
-    Args:
-        sys: the `System`.
-        theta: true anomaly [rad].
-
-    Returns:
-        thetadot.
-    """
-    return orbit_at(sys.params, theta).thetadot
 
 
 def initial_state(q0_paper, qd0_paper, modes: am.ModeCounts, dtype=jnp.float64):
@@ -362,7 +355,6 @@ def current_length(p: Params, y, modes: am.ModeCounts):
 __all__ = [
     "accelerations_and_thrusts",
     "check_supported",
-    "context_thetadot",
     "current_length",
     "end_strains",
     "initial_state",

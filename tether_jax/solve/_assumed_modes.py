@@ -196,11 +196,12 @@ def simulate_assumed_modes(
     keep = np.isfinite(ts)
     ts, ys = ts[keep], ys[keep]
     T = np.asarray(_thrusts_jit(params, scenario, modes, jnp.asarray(ts), jnp.asarray(ys)))
+    history = _history(params, modes, ts, ys, T)
     return AssumedModesRun(
         modes=modes,
         status=int(status),
-        summary=_summary(params, modes, int(status), ts, ys),
-        history=_history(params, modes, ts, ys, T),
+        summary=_summary(modes, int(status), ys, history),
+        history=history,
         steps=int(steps),
     )
 
@@ -227,9 +228,9 @@ def _history(params, modes, ts, ys, T) -> dict:
     return h
 
 
-def _summary(params, modes, status: int, ts, ys) -> dict:
+def _summary(modes, status: int, ys, h: dict) -> dict:
     s = modes.size
-    h = _history(params, modes, ts, ys, np.zeros((len(ts), 3)))
+    ts = h["theta"]
     tmin = np.minimum(h["tension_shuttle"], h["tension_subsatellite"])
     below = h["L"] < FLOOR_REGION_M
     mean_end = 0.5 * (h["tension_shuttle"] + h["tension_subsatellite"])
