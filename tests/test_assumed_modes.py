@@ -13,14 +13,17 @@
   without the omissions it falls like amplitude, slope 1).
 * Jacobi integral conserved over 10 orbits (diffrax, tight tolerances).
 * Linearization: the closed form (M, G, K) equals the Jacobian of the vector field;
-  natural frequencies converge with (n, p) to an independent bead model
-  (tests/reference_beads.py) at 100 km, 10 km and 250 m.
+  natural frequencies and the equilibrium end tensions converge with (n, p) to an
+  independent bead model (tests/reference_beads.py) at 100 km, 10 km and 250 m.
 * jax.vmap and jax.grad.
 * Retrievals (`assumed_modes_system`, `solve.simulate_assumed_modes`): at (2, 2) and
   zero elastic amplitude the field equals A1-A8's with thrusters, drag and closed-loop
   length laws; the subsatellite forces are Eq. 8's; the eta''(q'') coupling solves the
   residual; the paper view and end strains by hand; unsupported options refused; a
   retrieval window under vmap equals the loop, and its gradient central differences.
+* The sweep and tuning machinery: a sweep spec's `modes`, validated; a sweep chunk on
+  the assumed-modes tether equals single retrievals; its running monitors fold the
+  saved steps; the tuning gradient on it against central differences.
 """
 
 from __future__ import annotations
@@ -346,6 +349,39 @@ def test_natural_frequencies_converge_to_beads(length):
     # the SI form: the same in rad/s
     si = am.natural_frequencies_si(paper_params(), LENGTHS[length], MC(5, 4))
     np.testing.assert_allclose(_frequencies(si), fine * paper_params().orbit_rate, rtol=1e-14)
+
+
+def _bead_end_strains(nu, wc2, N):
+    """Strains at xi = 0 and 1 of the bead chain's radial equilibrium: its segment
+    strains (at the segment midpoints) extrapolated linearly to the ends (O(1/N^2))."""
+    x = beads.equilibrium(nu, wc2, N)
+    e = np.asarray(beads.strains(jnp.asarray(x).reshape(N, 3)))
+    return np.array([1.5 * e[0] - 0.5 * e[1], 1.5 * e[-1] - 0.5 * e[-2]])
+
+
+@pytest.mark.parametrize("length", LENGTHS)
+def test_end_tensions_converge_to_beads(length):
+    """The end tensions (EA times the end strains, `assumed_modes_system.end_strains`)
+    of the radial equilibrium at fixed length against the bead chain (N = 40 and 80,
+    Richardson-extrapolated): p = 1 misses by up to 13 % at 100 km (its one shape
+    xi cannot bend the strain along the tether); measured at p = 2: < 6e-6; at
+    p >= 3: < 5e-10 (the bead reference's own error)."""
+    nu, wc2 = _groups(LENGTHS[length])
+    b1, b2 = _bead_end_strains(nu, wc2, 40), _bead_end_strains(nu, wc2, 80)
+    b = b2 + (b2 - b1) / 3.0
+    assert b[0] > b[1] > 0  # tension falls from the shuttle to the subsatellite
+
+    def err(n, p):
+        m = MC(n, p)
+        e = np.array([float(v) for v in ams.end_strains(am.equilibrium(nu, wc2, m), m)])
+        return np.abs(e / b - 1)
+
+    coarse, two, fine = err(2, 1), err(2, 2), err(5, 4)
+    print(length, "beads", b, "\np=1", coarse, "\np=2", two, "\n(5,4)", fine)
+    assert np.all(fine < 1e-2)  # the issue's bound
+    assert np.all(fine < 1e-8) and np.all(two < 1e-5)  # what it reaches
+    assert np.all(fine <= two + 1e-9) and np.all(two < coarse)  # converges with p
+    assert coarse.max() > 1e-4
 
 
 # ---- transformations -------------------------------------------------------------------
@@ -696,3 +732,182 @@ def test_retrieval_window_gradient_matches_central_differences():
     h = 1e-4 * m0
     fd = (float(impulse(m0 + h)) - float(impulse(m0 - h))) / (2 * h)
     assert g == pytest.approx(fd, rel=3e-5) and abs(g) > 1.0
+
+
+# ---- the sweep and tuning machinery (issue 17, item 4) ----------------------------------
+
+# Fig. 4's dispersions, 100 km -> 15 km (the Eq. 17 phase, the switch-on at 20 km and 5 km
+# of thruster control; a 2 N limit makes the alpha thruster saturate), (2, 2) modes
+_SHORT = {"params.L_final": 15e3, "params.thrust_limit": 2.0}
+
+
+def _short_spec(modes="2x2", samples=2):
+    import dataclasses
+
+    from tether_jax import sweep
+
+    spec = sweep.load_spec("examples/sweeps/fig4-dispersions.toml")
+    return dataclasses.replace(
+        spec, samples=samples, chunk=samples, set={**spec.set, **_SHORT}, modes=modes
+    )
+
+
+def test_sweep_spec_modes_is_validated_and_kept():
+    import dataclasses
+
+    from tether_jax import sweep
+
+    spec = _short_spec(" 2X2 ")
+    assert spec.modes == "2x2" and spec.mode_counts == MC(2, 2)
+    assert sweep.SweepSpec.from_dict(spec.to_dict()) == spec  # the TOML/JSON round trip
+    plain = dataclasses.replace(spec, modes=None)
+    assert "modes" not in plain.to_dict()  # A1-A8 specs (and their store hashes) unchanged
+    assert plain.spec_hash != spec.spec_hash and plain.mode_counts is None
+    for bad, needle in (("2y2", "NxP"), ("0x2", ">= 1"), (3, "string")):
+        with pytest.raises(sweep.SweepSpecError, match=needle):
+            _short_spec(bad)
+    with pytest.raises(sweep.SweepSpecError, match="Kelvin-Voigt"):
+        dataclasses.replace(spec, options={"kelvin_voigt": True})
+    with pytest.raises(sweep.SweepSpecError, match="eccentricity"):
+        dataclasses.replace(spec, set={**spec.set, "params.eccentricity": 0.01})
+
+
+# compared at 5e-5 relative (a few solver tolerances: the steps differ)
+_BATCH_VS_SINGLE = (
+    "impulse_alpha_Ns",
+    "impulse_gamma_Ns",
+    "impulse_c_Ns",
+    "impulse_total_Ns",
+    "min_tension_N",
+    "min_tension_length_m",
+    "max_abs_alpha_minus_pi_rad",
+    "max_abs_gamma_rad",
+    "final_abs_alpha_minus_pi_rad",
+    "final_abs_gamma_rad",
+)
+
+
+@pytest.fixture(scope="module")
+def short_sweep():
+    """Two samples of the short spec as a sweep chunk and as single retrievals."""
+    from tether_jax import sweep
+    from tether_jax.solve import simulate_assumed_modes
+    from tether_jax.solve._simulate import float_leaves_as_arrays
+
+    spec = _short_spec()
+    cols = sweep.run_samples(spec)
+    cfg = spec.solver.config()
+    singles = [
+        simulate_assumed_modes(
+            *float_leaves_as_arrays(*sweep.sample_inputs(spec, i)), MC(2, 2), cfg
+        )
+        for i in range(2)
+    ]
+    return spec, cols, singles
+
+
+def test_sweep_with_assumed_modes_equals_single_retrievals(short_sweep):
+    """A sweep chunk with `modes = "2x2"` (`simulate_assumed_modes_batch` under vmap, the
+    summary from running monitors) gives each sample the summary of its own
+    `simulate_assumed_modes` run (every step saved): the same retrieval up to how the
+    rounding of the vectorized solve moves the adaptive steps (measured: 1359 against
+    1376 steps, impulses within 1.2e-5 relative at rtol 1e-6, the event's time and
+    length to 5e-13), and close to A1-A8 (the (2, 2) tether is A1-A8 plus the terms
+    the paper drops)."""
+    from tether_jax import simulate, sweep
+
+    spec, cols, singles = short_sweep
+    assert list(cols["status_name"]) == ["reached_final_length"] * 2
+    for i, r in enumerate(singles):
+        assert r.status == int(cols["status"][i])
+        assert abs(cols["num_steps"][i] - r.steps) < 0.05 * r.steps
+        for k in ("retrieval_time_s", "retrieval_angle_rad", "final_length_m"):
+            assert cols[k][i] == pytest.approx(r.summary[k], rel=1e-9), k
+        for k in _BATCH_VS_SINGLE:
+            assert cols[k][i] == pytest.approx(r.summary[k], rel=5e-5), k
+        for k in ("slack_length_m", "mean_tension_below_3km_N", "min_tension_below_3km_N"):
+            assert np.isnan(cols[k][i]) and np.isnan(r.summary[k])  # 15 km: none below 3 km
+        assert cols["impulse_total_Ns"][i] > 1000.0  # the thrusters worked
+        # measured: 3.1 % and 1.6 % below A1-A8 (the alpha thruster saturates at 2 N here)
+        a = simulate(*sweep.sample_inputs(spec, i)).summary
+        assert cols["impulse_total_Ns"][i] == pytest.approx(float(a["impulse_total_Ns"]), rel=5e-2)
+        assert cols["retrieval_time_s"][i] == pytest.approx(float(a["retrieval_time_s"]), rel=1e-3)
+
+
+def test_batch_monitors_fold_the_saved_steps(short_sweep):
+    """The running monitors of the batched retrieval, replayed over the saved steps of a
+    single run with the "below" region moved to 30 km (so the run crosses it), give the
+    extrema and the trapezoid mean of the steps, computed here with NumPy."""
+    from tether_jax import sweep
+    from tether_jax.solve._assumed_modes import (
+        AM_MONITOR_NAMES,
+        _initial_monitors,
+        _monitor_update,
+        _system,
+    )
+
+    spec, _, singles = short_sweep
+    r, modes, region = singles[0], MC(2, 2), 30e3
+    h = r.history
+    ys = np.concatenate([np.stack([h[k] for k in am.coordinate_names(modes)[2:]], axis=1)], axis=1)
+    q = np.concatenate([np.stack([h["alpha_minus_pi"] + math.pi, h["gamma"]], axis=1), ys], axis=1)
+    eta = np.log(h["L"] / float(paper_params().L_initial))
+    y = np.zeros((q.shape[0], ams.state_size(modes)))
+    y[:, : modes.size], y[:, 2 * modes.size] = q, eta
+    p, sc = sweep.sample_inputs(spec, 0)
+    sys_ = _system(p, sc)
+    fold = jax.jit(_monitor_update(modes, region))
+    m = _initial_monitors()
+    for th, yi in zip(h["theta"], y, strict=True):
+        m = fold(sys_, m, th, jnp.asarray(yi))
+    m = dict(zip(AM_MONITOR_NAMES, np.asarray(m), strict=True))
+    t0, t1 = h["tension_shuttle"], h["tension_subsatellite"]
+    tmin, tmean = np.minimum(t0, t1), 0.5 * (t0 + t1)
+    below = h["L"] < region
+    assert 10 < below.sum() < len(below)
+    th = h["theta"][below]
+    np.testing.assert_allclose(
+        m["mean_tension_integral_below_3km"] / m["theta_span_below_3km"],
+        np.trapezoid(tmean[below], th) / (th[-1] - th[0]),
+        rtol=1e-12,
+    )
+    assert m["min_tension"] == pytest.approx(tmin.min(), rel=1e-12)
+    assert m["min_tension_length"] == pytest.approx(h["L"][np.argmin(tmin)], rel=1e-12)
+    assert m["min_tension_below_3km"] == pytest.approx(tmin[below].min(), rel=1e-12)
+    assert m["max_tension_below_3km"] == pytest.approx(np.maximum(t0, t1)[below].max(), rel=1e-12)
+    assert m["max_abs_alpha_minus_pi"] == pytest.approx(
+        np.abs(h["alpha_minus_pi"]).max(), rel=1e-12
+    )
+    assert m["min_tension"] == pytest.approx(r.summary["min_tension_N"], rel=1e-12)
+
+
+def test_tuning_gradient_with_assumed_modes_matches_central_differences():
+    """The tuning loss of a spec with `modes` runs the differentiable solve on the
+    assumed-modes tether (`CaseBatch.modes`); its gradient with respect to two gains
+    against central differences (h = 1e-4 in the normalized coordinates; measured
+    1.3e-3 relative on the small alpha-gain component, whose finite difference carries
+    that much truncation error; the differences are taken with the same compiled
+    program).  The same case on A1-A8 is `tests/test_tuning.py`'s."""
+    from tether_jax import sweep
+    from tether_jax import tuning as tu
+
+    spec = _short_spec()
+    fields = ("gains.K_alpha.per_inv_eta", "gains.K_c")
+    tset = tu.tunables(sweep.base_inputs(spec), fields)
+    batch = tu.case_batch(spec, [0], tset)
+    assert batch.modes == MC(2, 2)
+    cfg = tu.GradConfig(rtol=jnp.asarray(1e-9), atol=jnp.asarray(1e-11), max_steps=50_000)
+    obj = tu.Objective()
+    x = jnp.zeros(tset.size)
+    (J, aux), g = tu.value_and_grad(x, tset, batch, obj, cfg)
+    g = np.asarray(g)
+    assert np.isfinite(float(J)) and np.all(np.isfinite(g)) and np.all(g != 0.0)
+    m = aux[2]
+    assert not bool(m["slack"][0]) and bool(m["ok"][0])
+    assert float(m["impulse_Ns"][0]) > 1000.0
+    f = lambda z: float(tu.value_and_grad(z, tset, batch, obj, cfg)[0][0])  # noqa: E731
+    h = 1e-4
+    for i in range(tset.size):
+        e = np.eye(tset.size)[i]
+        fd = (f(x + h * e) - f(x - h * e)) / (2 * h)
+        assert g[i] == pytest.approx(fd, rel=3e-3), fields[i]

@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 from ..model import SCENARIOS, SLACK_CRITERIA
+from ..model import assumed_modes as am
 from ..reports.modes_doc import (
     DEFAULT_COUNTS,
     STUDY_FORMAT,
@@ -27,14 +28,12 @@ def _counts(text: str) -> tuple[tuple[int, int], ...]:
     out = []
     for part in (t.strip() for t in text.split(",") if t.strip()):
         try:
-            n, p = (int(v) for v in part.lower().split("x"))
-        except ValueError:
+            m = am.ModeCounts.parse(part)
+        except ValueError as e:
             raise argparse.ArgumentTypeError(
-                f"expected NxP pairs like 2x2,3x3, got {text!r}"
+                f"expected NxP pairs like 2x2,3x3 (counts >= 1), got {text!r}: {e}"
             ) from None
-        if n < 1 or p < 1:
-            raise argparse.ArgumentTypeError(f"mode counts must be >= 1, got {part!r}")
-        out.append((n, p))
+        out.append((m.n, m.p))
     if not out:
         raise argparse.ArgumentTypeError(f"expected NxP pairs like 2x2,3x3, got {text!r}")
     return tuple(out)

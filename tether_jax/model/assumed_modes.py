@@ -131,6 +131,38 @@ class ModeCounts:
                 raise ValueError(f"ModeCounts.{name} must be an integer >= 1, got {v!r}")
             object.__setattr__(self, name, int(v))
 
+    @classmethod
+    def parse(cls, text) -> ModeCounts:
+        """Mode counts from their text form "NxP" (e.g. "3x3"), or from (n, p).
+
+        Args:
+            text: "NxP" (case-insensitive, spaces allowed), a pair (n, p), or a
+                `ModeCounts` (returned as is).
+
+        Returns:
+            The `ModeCounts`.
+
+        Raises:
+            ValueError: not of that form, or a count < 1.
+        """
+        if isinstance(text, cls):
+            return text
+        if isinstance(text, str):
+            parts = text.lower().replace(" ", "").split("x")
+            try:
+                n, p = (int(v) for v in parts)
+            except ValueError:
+                raise ValueError(f"mode counts must read NxP, like 3x3, got {text!r}") from None
+            return cls(n, p)
+        if isinstance(text, tuple | list) and len(text) == 2:
+            return cls(*text)
+        raise ValueError(f"mode counts must read NxP, like 3x3, got {text!r}")
+
+    @property
+    def label(self) -> str:
+        """The text form "NxP" (`parse` reads it back)."""
+        return f"{self.n}x{self.p}"
+
     @property
     def size(self) -> int:
         """Number of generalized coordinates, 2 + 2 n + p."""

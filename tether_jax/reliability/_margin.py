@@ -42,7 +42,7 @@ def soft_margin(u, space: StandardSpace, objective: Objective, config: GradConfi
         (g, metrics): the margin [N] and the dict of `solve_case`.
     """
     params, scenario = space.apply(space.values(u), inputs)
-    m = solve_case(params, scenario, objective, config)
+    m = solve_case(params, scenario, objective, config, space.spec.mode_counts)
     return soft_min_tension(m, objective) - objective.tension_floor, m
 
 
@@ -166,7 +166,7 @@ def exact_margins(space: StandardSpace, u, floor: float, *, rows: int | None = N
     inputs = jax.tree.map(
         lambda a: jnp.broadcast_to(a, (size, *jnp.shape(a))) if jnp.ndim(a) == 0 else a, inputs
     )
-    status, summary, _ = batch_runner(space.spec.solver, devices)(*inputs)
+    status, summary, _ = batch_runner(space.spec.solver, devices, space.spec.mode_counts)(*inputs)
     status = np.asarray(status)[:n]
     tmin = np.asarray(summary["min_tension_N"], dtype=np.float64)[:n]
     _, definite = failure_indicator(status, tmin, floor)

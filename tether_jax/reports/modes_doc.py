@@ -349,10 +349,17 @@ reference exists yet for more modes. The Fig. 3 study is run with its own criter
 the end-strain criterion (bowing included), because with more transverse modes the two
 part: the bowing strain at the shuttle end grows with the higher modes' slopes.
 
+A controller for more modes can be tuned on this tether: a sweep spec with
+`modes = "3x3"` (any NxP) runs every sample on it (`tether-jax sweep`, the batched
+`tether_jax.solve.simulate_assumed_modes_batch`, the same summary as a single run to the
+solver's tolerance), and `tether-jax tune` on that spec tunes the gains on it (the
+differentiable solve `tuning.solve_case(..., modes)`; gradients checked against central
+differences in tests/test_assumed_modes.py).
+
 Studies on this page (2-core development machine, paper parameters):
 
 ```
-tether-jax mode-study fig4 fig3 --counts 2x2,3x3,4x4,6x4
+tether-jax mode-study fig2 fig4 fig3 --counts 2x2,3x3,4x4,6x4
 tether-jax mode-study fig3 --slack-criterion end_strain --counts 2x2,3x3,4x4,6x4
 tether-jax mode-study-report out/modes/*.json      # this page
 ```

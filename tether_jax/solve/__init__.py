@@ -4,10 +4,14 @@ the summary and history schemas (docs/architecture.md); `simulate_assumed_modes`
 retrieval with the assumed-modes tether of any number of modes."""
 
 from ._assumed_modes import (
+    AM_MONITOR_NAMES,
+    ASSUMED_MODES_EVENT_ROOT_TOL,
     ASSUMED_MODES_SUMMARY_NAMES,
+    AssumedModesBatch,
     AssumedModesRun,
     assumed_modes_state_at,
     simulate_assumed_modes,
+    simulate_assumed_modes_batch,
 )
 from ._diffrax_compat import resolve_root_finder_tols
 from ._events import make_event, retrieval_events, root_tol_for
@@ -37,7 +41,10 @@ from ._solvers import GRAD_SOLVERS, SOLVERS, LoopedDopri5, LoopedDopri8, LoopedT
 from ._status import Status
 
 __all__ = [
+    "ASSUMED_MODES_EVENT_ROOT_TOL",
     "ASSUMED_MODES_SUMMARY_NAMES",
+    "AM_MONITOR_NAMES",
+    "AssumedModesBatch",
     "AssumedModesRun",
     "Carry",
     "FLOOR_REGION_M",
@@ -69,6 +76,7 @@ __all__ = [
     "root_tol_for",
     "simulate",
     "simulate_assumed_modes",
+    "simulate_assumed_modes_batch",
     "simulate_batch",
     "solve",
     "stack",

@@ -17,7 +17,10 @@ so they neither drive the step size nor perturb FSAL stages.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import diffrax
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
@@ -108,13 +111,23 @@ def monitor_update(sys: System, m, theta, y):
 class MonitoredSolver(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolver):
     """Wrap an adaptive solver; update the monitors after each step.
 
-    The diffrax solver interface forwards to `solver`.
+    The diffrax solver interface forwards to `solver`.  The state is the physical state
+    (its first `n_state` entries) followed by the monitors.
 
     Attributes:
         solver: the wrapped diffrax solver.
+        n_state: the size of the physical state (static; A1-A8's `N_STATE` by default).
+        update: (args, monitors, theta, physical state) -> monitors, folding one state
+            in (static; A1-A8's `monitor_update` by default).
+        step_ends_only: sample the step ends only (static).  False (the default, for
+            A1-A8): also the dense-output points `SUBSAMPLES` where the model resolves
+            the fast mode (`resolves_fast_mode`).
     """
 
     solver: diffrax.AbstractSolver
+    n_state: int = eqx.field(static=True, default=N_STATE)
+    update: Callable = eqx.field(static=True, default=monitor_update)
+    step_ends_only: bool = eqx.field(static=True, default=False)
 
     @property
     def term_structure(self):
@@ -149,18 +162,19 @@ class MonitoredSolver(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSol
         y1, y_error, dense_info, solver_state, result = self.solver.step(
             terms, t0, t1, y0, args, solver_state, made_jump
         )
-        m1 = y0[N_STATE:]
+        n = self.n_state
+        m1 = y0[n:]
         interp = self.solver.interpolation_cls(t0=t0, t1=t1, **dense_info)
         # dense output inside the step, then the step end; the quasi-static model has no
         # fast oscillation left in its state (its swing is an envelope): step ends suffice
-        subsamples = SUBSAMPLES if model_for(args.options).resolves_fast_mode else ()
-        for frac in subsamples:
+        inside = not self.step_ends_only and model_for(args.options).resolves_fast_mode
+        for frac in SUBSAMPLES if inside else ():
             t_mid = t0 + frac * (t1 - t0)
-            m1 = monitor_update(args, m1, t_mid, interp.evaluate(t_mid)[:N_STATE])
-        m1 = monitor_update(args, m1, t1, y1[:N_STATE])
-        y1 = jnp.concatenate([y1[:N_STATE], m1])
+            m1 = self.update(args, m1, t_mid, interp.evaluate(t_mid)[:n])
+        m1 = self.update(args, m1, t1, y1[:n])
+        y1 = jnp.concatenate([y1[:n], m1])
         if y_error is not None:
-            y_error = y_error.at[N_STATE:].set(0.0)
+            y_error = y_error.at[n:].set(0.0)
         return y1, y_error, dense_info, solver_state, result
 
     def func(self, terms, t0, y0, args):

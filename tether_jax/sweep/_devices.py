@@ -8,7 +8,8 @@ import threading
 import jax
 import numpy as np
 
-from ..solve import simulate_batch
+from ..model.assumed_modes import ModeCounts
+from ..solve import simulate_assumed_modes_batch, simulate_batch
 from ._batches import _rows
 from ._spec import SolverSpec
 
@@ -35,8 +36,9 @@ def devices_for(chunk: int):
 _RUNNERS: dict = {}
 
 
-def batch_runner(solver: SolverSpec, devices: tuple):
-    """A function that runs a batch on the given devices; cached per (solver, devices).
+def batch_runner(solver: SolverSpec, devices: tuple, modes: ModeCounts | None = None):
+    """A function that runs a batch on the given devices; cached per (solver, devices,
+    modes).
 
     One device: `simulate_batch` on the whole batch.  N devices: the batch (a multiple of
     N rows) is split into N contiguous sub-batches, each run by `simulate_batch` on its
@@ -51,17 +53,25 @@ def batch_runner(solver: SolverSpec, devices: tuple):
         solver: a `SolverSpec`, or any hashable object whose `config()` gives the
             `SolverConfig`.
         devices: a tuple of JAX devices.
+        modes: None (the A1-A8 model, `simulate_batch`) or the assumed-modes
+            `ModeCounts` (`simulate_assumed_modes_batch`; its summary has the names of
+            `ASSUMED_MODES_SUMMARY_NAMES`).
 
     Returns:
         A function (params, scenario) -> (status, summary, stats) as numpy arrays.
     """
-    key = (solver, devices)
+    key = (solver, devices, modes)
     if key in _RUNNERS:
         return _RUNNERS[key]
     cfg = solver.config()
 
     def local(params, scenario):
-        r = simulate_batch(params, scenario, batch_params=True, batch_scenario=True, config=cfg)
+        if modes is None:
+            r = simulate_batch(params, scenario, batch_params=True, batch_scenario=True, config=cfg)
+        else:
+            r = simulate_assumed_modes_batch(
+                params, scenario, modes, batch_params=True, batch_scenario=True, config=cfg
+            )
         return jax.tree.map(np.asarray, (r.status, r.summary, r.stats))
 
     if len(devices) == 1:

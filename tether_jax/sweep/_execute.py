@@ -30,7 +30,7 @@ def run_chunk(spec: SweepSpec, indices, *, chunk: int | None = None, base=None) 
     indices = _indices(indices)
     devices, size = devices_for(max(len(indices), spec.chunk if chunk is None else chunk))
     batch = make_batch(spec, indices, size, base)
-    status, summary, stats = batch_runner(spec.solver, devices)(*batch.inputs)
+    status, summary, stats = batch_runner(spec.solver, devices, spec.mode_counts)(*batch.inputs)
     return _columns(batch, status, summary, stats)
 
 

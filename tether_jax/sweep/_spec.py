@@ -15,7 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from ..model import SCENARIOS, ModelOptions, Params, Scenario, get_scenario
+from ..model import SCENARIOS, ModelOptions, Params, Scenario, System, get_scenario
+from ..model import assumed_modes_system as ams
+from ..model.assumed_modes import ModeCounts
 from ..solve import SOLVERS, SolverConfig
 from ._batches import _broadcast, _invalid_rows, _to_numpy, validate_inputs
 from ._checks import SweepSpecError, _integer, _number
@@ -98,6 +100,7 @@ _SPEC_KEYS = (
     "solver",
     "dispersions",
     "importance",
+    "modes",
 )
 
 
@@ -225,6 +228,11 @@ class SweepSpec:
         importance: None (draws from the dispersions' own laws), or the
             `ImportanceSampling` mixture the random draws are taken from (a table is
             converted).
+        modes: None (the paper's A1-A8 model, the default), or "NxP": the
+            assumed-modes tether with n transverse modes per plane and p longitudinal
+            ones (`model.assumed_modes`, `solve.simulate_assumed_modes_batch`), for the
+            sweep and for tuning on the spec; refused where that model does not apply
+            (`assumed_modes_system.check_supported`).
 
     Raises:
         SweepSpecError: at construction, naming the first invalid entry.
@@ -239,6 +247,7 @@ class SweepSpec:
     solver: SolverSpec = field(default_factory=SolverSpec)
     chunk: int = 64
     importance: ImportanceSampling | None = None
+    modes: str | None = None
 
     def __post_init__(self):
         if self.scenario not in SCENARIOS:
@@ -284,6 +293,13 @@ class SweepSpec:
             imp = ImportanceSampling.from_dict(self.importance)
             imp.check(disp)
             object.__setattr__(self, "importance", imp)
+        if self.modes is not None:
+            object.__setattr__(self, "modes", _check_modes(self.modes, preset, disp))
+
+    @property
+    def mode_counts(self) -> ModeCounts | None:
+        """The `ModeCounts` of `modes` (None: the A1-A8 model)."""
+        return None if self.modes is None else ModeCounts.parse(self.modes)
 
     # ---- serialization ---------------------------------------------------------------
     def to_dict(self) -> dict:
@@ -304,6 +320,8 @@ class SweepSpec:
         }
         if self.importance is not None:
             d["importance"] = self.importance.to_dict()
+        if self.modes is not None:
+            d["modes"] = self.modes
         return d
 
     def identity(self) -> dict:
@@ -379,6 +397,7 @@ class SweepSpec:
                 leaf=lambda v: isinstance(v, Mapping) and "dist" in v,
             ),
             importance=d.get("importance"),
+            modes=d.get("modes"),
         )
 
 
@@ -429,6 +448,32 @@ def load_spec(path) -> SweepSpec:
     except tomllib.TOMLDecodeError as e:
         raise SweepSpecError(f"{path}: malformed TOML: {e}") from None
     return SweepSpec.from_dict(data, source=str(path))
+
+
+def _check_modes(modes, preset, dispersions) -> str:
+    """The spec's `modes` in its canonical "NxP" form, where that model applies.
+
+    Raises:
+        SweepSpecError: not "NxP" with counts >= 1, or the preset (after `set`) or a
+            dispersed field is what the assumed-modes tether does not model.
+    """
+    if not isinstance(modes, str):
+        raise SweepSpecError(f'modes: must be a string NxP (e.g. "3x3"), got {modes!r}')
+    try:
+        counts = ModeCounts.parse(modes)
+    except ValueError as e:
+        raise SweepSpecError(f"modes: {e}") from None
+    params, scenario = preset
+    try:
+        ams.check_supported(System(params, scenario.control, scenario.schedule, scenario.options))
+    except ValueError as e:
+        raise SweepSpecError(f"modes: {e}") from None
+    if "params.eccentricity" in dispersions:
+        raise SweepSpecError(
+            "modes: the assumed-modes tether models circular orbits only; "
+            "params.eccentricity cannot be dispersed"
+        )
+    return counts.label
 
 
 def _preset(scenario: str, options: Mapping) -> tuple[Params, Scenario]:

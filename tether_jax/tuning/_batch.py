@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..model.assumed_modes import ModeCounts
 from ..sweep import draw, make_batch
 from ._objective import Objective
 from ._solve import GradConfig, case_loss
@@ -29,12 +30,15 @@ class CaseBatch(eqx.Module):
         mult: (n, n_tuned) factors.
         off: (n, n_tuned) offsets (SI).
         indices: the spec's sample indices (int64).
+        modes: the tether model of the spec (static): None (A1-A8) or the
+            assumed-modes `ModeCounts` (`SweepSpec.modes`).
     """
 
     inputs: tuple
     mult: jax.Array
     off: jax.Array
     indices: np.ndarray  # the spec's sample indices (int64)
+    modes: ModeCounts | None = eqx.field(static=True, default=None)
 
     @property
     def size(self) -> int:
@@ -45,7 +49,7 @@ class CaseBatch(eqx.Module):
 def case_batch(spec, indices, tset: Tunables) -> CaseBatch:
     """The dispersed cases of a sweep spec, prepared for `batch_loss`.
 
-    The same draws as `tether-jax sweep`.
+    The same draws as `tether-jax sweep`, and its tether model (`SweepSpec.modes`).
 
     Args:
         spec: the `SweepSpec`.
@@ -87,7 +91,7 @@ def case_batch(spec, indices, tset: Tunables) -> CaseBatch:
     inputs = jax.tree.map(
         lambda a: jnp.asarray(a) if isinstance(a, np.ndarray) else a, batch.inputs
     )
-    return CaseBatch(inputs, jnp.asarray(mult), jnp.asarray(off), idx.copy())
+    return CaseBatch(inputs, jnp.asarray(mult), jnp.asarray(off), idx.copy(), spec.mode_counts)
 
 
 def aggregate(losses, cvar: float | None = None):
@@ -134,7 +138,7 @@ def batch_loss(
 
     def one(inputs, mult, off):
         params, scenario = tset.apply(mult * values + off, inputs)
-        return case_loss(params, scenario, objective, config)
+        return case_loss(params, scenario, objective, config, batch.modes)
 
     losses, (terms, metrics) = jax.vmap(one)(batch.inputs, batch.mult, batch.off)
     return aggregate(losses, cvar), (losses, terms, metrics)

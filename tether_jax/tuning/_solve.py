@@ -5,13 +5,15 @@ states; the slack event's time is differentiated by the implicit function theore
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optimistix as optx
 
 from ..model import (
     ETA,
@@ -28,7 +30,10 @@ from ..model import (
     physical_state,
     slack_measure,
 )
+from ..model import assumed_modes as am
+from ..model import assumed_modes_system as ams
 from ..solve import (
+    ASSUMED_MODES_EVENT_ROOT_TOL,
     as_solver,
     make_event,
     resolve_root_finder_tols,
@@ -43,6 +48,7 @@ ADJOINTS = ("checkpoint", "direct", "backsolve", "forward")
 N_EXTRA = 5  # theta, smooth impulse (3), tension integral
 
 
+# where the extra states sit after the A1-A8 state (`_Layout.extra` for any model)
 THETA = N_STATE
 
 
@@ -191,63 +197,160 @@ def smooth_scenario(
     return eqx.tree_at(lambda s: s.control, scenario, control)
 
 
-def _tensions(sys: System, theta, y):
-    """(2,) end tensions [N] at the shuttle and subsatellite ends (the lower envelope of
-    the fast-mode swing in the quasi-static model: `end_strain_envelope`)."""
-    return sys.params.EA * end_strain_envelope(sys, theta, y)[0]
+class _Layout(NamedTuple):
+    """What the differentiable solve needs of a tether model's state (static).
+
+    A1-A8 (`_a1_a8_layout`, the default) or the assumed-modes tether of a
+    `ModeCounts` (`_assumed_modes_layout`; the sweep spec's `modes`, carried by the
+    `CaseBatch`).
+
+    Attributes:
+        size: the model's state size; the extra states (theta, smooth impulse (3),
+            tension integral) follow it.
+        eta: the index of eta in the state.
+        time: the index of the time [s].
+        initial: (sys, scenario) -> the model's initial state.
+        rates: (theta, y, sys, delta, implicit) -> (dy/dtheta, smooth impulse rates
+            (3,) [N s/rad]).
+        tensions: (sys, theta, y) -> (2,) end tensions [N] (shuttle, subsatellite).
+        slack: (sys, theta, y) -> the slack measure (> 0 while taut).
+        paper_state: (sys, theta, y) -> (q, q') (8,) each, the paper's coordinates.
+        root_tol: the slack event's time tolerances.
+    """
+
+    size: int
+    eta: int
+    time: int
+    initial: Callable
+    rates: Callable
+    tensions: Callable
+    slack: Callable
+    paper_state: Callable
+    root_tol: tuple
 
 
-def _tension_rate(sys: System, theta, y, obj: Objective):
+def _a1_a8_layout(options) -> _Layout:
+    def initial(sys, scenario):
+        y0 = initial_state(scenario.q0, scenario.qd0)
+        return model_for(scenario.options).initial_state(sys, y0)
+
+    def rates(theta, y, sys, delta, implicit):
+        # full model: the smooth |T| ~ sqrt(T^2 + delta^2) - delta per thruster
+        # (`implicit`: the implicit-function derivative of the acceleration solve);
+        # quasi-static model: its own vector field and phase average of |T|
+        return model_for(sys.options).smooth_impulse_rates(theta, y, sys, delta, implicit)
+
+    def tensions(sys, theta, y):
+        # the lower envelope of the fast-mode swing in the quasi-static model
+        return sys.params.EA * end_strain_envelope(sys, theta, y)[0]
+
+    def paper_state(sys, theta, y):
+        q, qd, _, _ = physical_state(sys, theta, y)
+        return q, qd
+
+    return _Layout(
+        N_STATE,
+        ETA,
+        TIME,
+        initial,
+        rates,
+        tensions,
+        slack_measure,
+        paper_state,
+        root_tol_for(options),
+    )
+
+
+def _assumed_modes_layout(modes: am.ModeCounts) -> _Layout:
+    s = modes.size
+
+    def initial(sys, scenario):
+        return ams.initial_state(scenario.q0, scenario.qd0, modes)
+
+    def rates(theta, y, sys, delta, implicit):
+        # the acceleration solve is differentiated through (a dense (size, size) solve)
+        f, T = ams.vector_field_and_thrusts(theta, y, sys, modes)
+        return f, (jnp.sqrt(T**2 + delta**2) - delta) * f[2 * s + 1]  # dt/dtheta
+
+    def tensions(sys, theta, y):
+        return sys.params.EA * jnp.stack(ams.end_strains(y[:s], modes))
+
+    def slack(sys, theta, y):
+        return ams.slack_measure(y[:s], modes, sys.options)
+
+    def paper_state(sys, theta, y):
+        return ams.paper_view(y[:s], modes), ams.paper_view(y[s : 2 * s], modes)
+
+    return _Layout(
+        ams.state_size(modes),
+        2 * s,
+        2 * s + 1,
+        initial,
+        rates,
+        tensions,
+        slack,
+        paper_state,
+        ASSUMED_MODES_EVENT_ROOT_TOL,
+    )
+
+
+def _layout(options, modes: am.ModeCounts | None) -> _Layout:
+    return _a1_a8_layout(options) if modes is None else _assumed_modes_layout(modes)
+
+
+def _tension_rate(tensions, obj: Objective):
     """(e^{z0} + e^{z1}): the integrand of the tension soft minimum, per rad."""
-    z = (obj.tension_floor - _tensions(sys, theta, y)) / obj.tension_temperature
+    z = (obj.tension_floor - tensions) / obj.tension_temperature
     z = _Z_MAX - jax.nn.softplus(_Z_MAX - z)  # smooth min(z, 30): finite, never flat
     return jnp.sum(jnp.exp(z))
 
 
-def _rates(sys: System, theta, y, obj: Objective, implicit: bool):
-    """(dy/dtheta, d(smooth impulse)/dtheta (3,) [N s/rad]).  Full model: the smooth
-    |T| ~ sqrt(T^2 + delta^2) - delta per thruster (`implicit`: the implicit-function
-    derivative of the acceleration solve); quasi-static model: its own vector field and
-    phase average of |T|."""
-    model = model_for(sys.options)
-    return model.smooth_impulse_rates(theta, y, sys, obj.impulse_smoothing, implicit)
-
-
-def _field(s, Y, args):
+def _field_of(lay: _Layout):
     """dY/ds with s = -eta: the physical field over -eta', plus the integrands."""
-    sys, obj, implicit = args
-    y, theta = Y[:N_STATE], Y[THETA]
-    f, impulse_rate = _rates(sys, theta, y, obj, implicit)
-    dtheta_ds = -1.0 / jnp.minimum(f[ETA], -_MIN_RATE)
-    extra = jnp.concatenate(
-        [
-            jnp.ones((1,), f.dtype),
-            impulse_rate,
-            jnp.reshape(_tension_rate(sys, theta, y, obj), (1,)),
-        ]
-    )
-    return jnp.concatenate([f, extra]) * dtheta_ds
+    n = lay.size
+
+    def field(s, Y, args):
+        sys, obj, implicit = args
+        y, theta = Y[:n], Y[n]
+        f, impulse_rate = lay.rates(theta, y, sys, obj.impulse_smoothing, implicit)
+        dtheta_ds = -1.0 / jnp.minimum(f[lay.eta], -_MIN_RATE)
+        extra = jnp.concatenate(
+            [
+                jnp.ones((1,), f.dtype),
+                impulse_rate,
+                jnp.reshape(_tension_rate(lay.tensions(sys, theta, y), obj), (1,)),
+            ]
+        )
+        return jnp.concatenate([f, extra]) * dtheta_ds
+
+    return field
 
 
-def slack_event(options) -> diffrax.Event:
-    """The slack event of the differentiable solve (its state: `THETA` appended).
+def slack_event(options, modes: am.ModeCounts | None = None) -> diffrax.Event:
+    """The slack event of the differentiable solve (its state: theta appended).
 
     Args:
         options: the scenario's `ModelOptions`; the event-time tolerance is its
             longitudinal model's (`root_tol_for`), as in `simulate`.
+        modes: None (A1-A8) or the assumed-modes `ModeCounts`.
 
     Returns:
         The `diffrax.Event`.
     """
+    lay = _layout(options, modes)
 
     def slack(t, y, args, **kw):
-        return slack_measure(args[0], y[THETA], y[:N_STATE])
+        return lay.slack(args[0], y[lay.size], y[: lay.size])
 
-    return make_event(slack, root_tol_for(options))
+    return make_event(slack, lay.root_tol)
 
 
 def solve_case(
-    params: Params, scenario: Scenario, objective: Objective, config: GradConfig
+    params: Params,
+    scenario: Scenario,
+    objective: Objective,
+    config: GradConfig,
+    modes: am.ModeCounts | None = None,
 ) -> dict:
     """One differentiable retrieval.  Pure and jit/vmap/grad-safe.
 
@@ -257,24 +360,32 @@ def solve_case(
             clip_sharpness and gate_width).
         objective: the `Objective` (the impulse smoothing and the tension scales).
         config: the `GradConfig`.
+        modes: None (A1-A8, the default) or the `assumed_modes.ModeCounts` of the
+            assumed-modes tether (static; what it does not model is refused by
+            `assumed_modes_system.check_supported`, at the spec).
 
     Returns:
         A dict of scalars (SI): impulse_{alpha,gamma,c}_Ns (smooth), impulse_Ns (sum),
         tension_integral_rad (int (e^{z0} + e^{z1}) dtheta), s_end, s_final (ln(L_i/L)
         reached and targeted), theta_end [rad], time_s, final_q, final_qd (8,) (the
-        physical coordinates), slack (bool: the slack event fired), ok (the solve
-        succeeded and the state is finite), num_steps.
+        paper's coordinates; with assumed modes their `paper_view`), slack (bool: the
+        slack event fired), ok (the solve succeeded and the state is finite), num_steps.
     """
     scenario = smooth_scenario(scenario, config.clip_sharpness, config.gate_width)
     sys = System(params, scenario.control, scenario.schedule, scenario.options)
-    y0 = initial_state(scenario.q0, scenario.qd0)
-    y0 = model_for(scenario.options).initial_state(sys, y0)
+    lay = _layout(scenario.options, modes)
+    n = lay.size
+    y0 = lay.initial(sys, scenario)
     Y0 = jnp.concatenate([y0, jnp.zeros((N_EXTRA,), y0.dtype)])
     s_final = -params.eta_final
-    solver = resolve_root_finder_tols(config.solver, config.rtol, config.atol, state_norm)
+
+    def norm(x):  # an implicit solver's root finder: over the model's state only
+        return state_norm(x) if modes is None else optx.rms_norm(x[:n])
+
+    solver = resolve_root_finder_tols(config.solver, config.rtol, config.atol, norm)
     adjoint = config.diffrax_adjoint()
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(_field),
+        diffrax.ODETerm(_field_of(lay)),
         solver,
         t0=0.0,
         t1=s_final,
@@ -286,25 +397,25 @@ def solve_case(
         # grows like e^{(floor - tension)/tau} where the tension dips, and an
         # uncontrolled step across such a rise can return a wrong (even negative) integral
         stepsize_controller=diffrax.PIDController(rtol=config.rtol, atol=config.atol),
-        event=slack_event(scenario.options) if config.slack_event else None,
+        event=slack_event(scenario.options, modes) if config.slack_event else None,
         max_steps=config.max_steps,
         throw=False,
         adjoint=adjoint,
     )
     Y, s_end = sol.ys[-1], sol.ts[-1]
     slack = jnp.asarray(False) if sol.event_mask is None else jnp.asarray(sol.event_mask)
-    imp = Y[IMP_SMOOTH]
-    q_end, qd_end, _, _ = physical_state(sys, Y[THETA], Y[:N_STATE])
+    imp = Y[n + 1 : n + 4]
+    q_end, qd_end = lay.paper_state(sys, Y[n], Y[:n])
     return {
         "impulse_alpha_Ns": imp[0],
         "impulse_gamma_Ns": imp[1],
         "impulse_c_Ns": imp[2],
         "impulse_Ns": jnp.sum(imp),
-        "tension_integral_rad": Y[TENSION_INT],
+        "tension_integral_rad": Y[n + 4],
         "s_end": s_end,
         "s_final": s_final,
-        "theta_end": Y[THETA],
-        "time_s": Y[TIME],
+        "theta_end": Y[n],
+        "time_s": Y[lay.time],
         "final_q": q_end,
         "final_qd": qd_end,
         "slack": slack,
@@ -313,7 +424,13 @@ def solve_case(
     }
 
 
-def case_loss(params: Params, scenario: Scenario, objective: Objective, config: GradConfig):
+def case_loss(
+    params: Params,
+    scenario: Scenario,
+    objective: Objective,
+    config: GradConfig,
+    modes: am.ModeCounts | None = None,
+):
     """The loss of one retrieval.
 
     Args:
@@ -321,11 +438,12 @@ def case_loss(params: Params, scenario: Scenario, objective: Objective, config: 
         scenario: the scenario.
         objective: the `Objective`.
         config: the `GradConfig`.
+        modes: as in `solve_case`.
 
     Returns:
         (J, (terms, metrics)): the total loss, the weighted terms (`loss_terms`) and the
         dict of `solve_case`.
     """
-    m = solve_case(params, scenario, objective, config)
+    m = solve_case(params, scenario, objective, config, modes)
     terms = loss_terms(m, objective)
     return terms["total"], (terms, m)
