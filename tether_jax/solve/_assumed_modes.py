@@ -110,8 +110,9 @@ def _diffeqsolve(
     )
 
 
-@eqx.filter_jit
-def _solve_steps(params, scenario, cfg, modes: am.ModeCounts):
+def _retrieval(params, scenario, cfg, modes: am.ModeCounts, saveat, monitors=None):
+    """The whole retrieval: to t1_factor times the schedule's nominal angle, stopped by
+    the final-length and slack events; (the diffrax solution, its `Status` code)."""
     t1 = cfg.t1_factor * scenario.schedule.nominal_theta(params)
     sys = _system(params, scenario)
     sol = _diffeqsolve(
@@ -121,11 +122,18 @@ def _solve_steps(params, scenario, cfg, modes: am.ModeCounts):
         modes,
         t1,
         as_solver(cfg.solver),
-        diffrax.SaveAt(steps=True),
+        saveat,
+        monitors=monitors,
         event=_events(sys, modes),
         throw=False,
     )
-    return _status(params, scenario, sol), sol.ts, sol.ys, sol.stats["num_steps"]
+    return sol, _status(params, scenario, sol)
+
+
+@eqx.filter_jit
+def _solve_steps(params, scenario, cfg, modes: am.ModeCounts):
+    sol, status = _retrieval(params, scenario, cfg, modes, diffrax.SaveAt(steps=True))
+    return status, sol.ts, sol.ys, sol.stats["num_steps"]
 
 
 def _status(params, scenario, sol):
@@ -430,21 +438,10 @@ def _solve_summary(params, scenario, cfg, modes: am.ModeCounts):
     Returns:
         (status, summary {ASSUMED_MODES_SUMMARY_NAMES: scalar}, stats {STEP_COLUMNS}).
     """
-    t1 = cfg.t1_factor * scenario.schedule.nominal_theta(params)
     sys = _system(params, scenario)
-    sol = _diffeqsolve(
-        params,
-        scenario,
-        cfg,
-        modes,
-        t1,
-        as_solver(cfg.solver),
-        diffrax.SaveAt(t1=True),
-        monitors=_initial_monitors(),
-        event=_events(sys, modes),
-        throw=False,
+    sol, status = _retrieval(
+        params, scenario, cfg, modes, diffrax.SaveAt(t1=True), _initial_monitors()
     )
-    status = _status(params, scenario, sol)
     theta_end, Y = sol.ts[-1], sol.ys[-1]
     n = ams.state_size(modes)
     y = Y[:n]
