@@ -763,6 +763,11 @@ def test_sweep_spec_modes_is_validated_and_kept():
     plain = dataclasses.replace(spec, modes=None)
     assert "modes" not in plain.to_dict()  # A1-A8 specs (and their store hashes) unchanged
     assert plain.spec_hash != spec.spec_hash and plain.mode_counts is None
+    # the sweep report says which model ran
+    from tether_jax.sweep.report import _model_line
+
+    assert "assumed-modes tether, 2 transverse modes per plane" in _model_line(spec.to_dict())
+    assert _model_line(plain.to_dict()).startswith("Model: the paper's A1-A8")
     for bad, needle in (("2y2", "NxP"), ("0x2", ">= 1"), (3, "string")):
         with pytest.raises(sweep.SweepSpecError, match=needle):
             _short_spec(bad)

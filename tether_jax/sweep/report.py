@@ -384,6 +384,19 @@ def _table(header, rows) -> str:
     return "\n".join(lines)
 
 
+def _model_line(spec: dict) -> str:
+    """Which tether model the samples ran on (the spec's `modes`)."""
+    opts = spec.get("options") or {}
+    extra = f", options {opts}" if opts else ""
+    if spec.get("modes"):
+        n, p = spec["modes"].split("x")
+        return (
+            f"Model: the assumed-modes tether, {n} transverse modes per plane and {p} "
+            f'longitudinal (`modes = "{spec["modes"]}"`, docs/modes.md){extra}.'
+        )
+    return f"Model: the paper's A1-A8{extra}."
+
+
 def render(stats: dict, meta: dict, figures: dict, inputs: list[str]) -> str:
     """The Markdown of report.md.
 
@@ -407,6 +420,8 @@ def render(stats: dict, meta: dict, figures: dict, inputs: list[str]) -> str:
         "",
         f"Seed {spec.get('seed')}, spec hash `{str(meta.get('spec_hash', ''))[:16]}`, "
         f"tether_jax {versions.get('tether_jax', '?')}, jax {versions.get('jax', '?')}.",
+        "",
+        _model_line(spec),
         "",
         *([f"> **Warning:** {note}", ""] if (note := invalid_note(stats)) else []),
         "## Outcomes",
