@@ -49,6 +49,40 @@ def test_table_lists_every_count_and_the_change_from_2_2():
     assert "slack length [m]" not in rows
 
 
+def test_conclusions_table_marks_each_count():
+    """The paper's conclusion per study, held (yes) or not (**no**) at each count: a
+    retrieval that should reach 250 m and goes slack at (4, 4) breaks it; a slack study
+    holds while every count goes slack, its slack length printed."""
+    reach = {
+        "scenario": "fig4",
+        "cases": {
+            "A1-A8": _case(101.0, 2.0, None),
+            "(2, 2)": _case(100.0, 2.0, 8),
+            "(4, 4)": _case(95.0, None, 14, status="slack"),
+        },
+    }
+    reach["cases"]["(2, 2)"]["summary"]["final_length_m"] = 250.0
+    reach["cases"]["A1-A8"]["summary"]["final_length_m"] = 250.0
+    reach["cases"]["(4, 4)"]["summary"]["slack_length_m"] = 5490.0
+    slack = {
+        "scenario": "fig3",
+        "cases": {
+            k: _case(9.0, None, n, status="slack") for k, n in (("(2, 2)", 8), ("(3, 3)", 11))
+        },
+    }
+    for k, L in (("(2, 2)", 6100.0), ("(3, 3)", 16900.0)):
+        slack["cases"][k]["summary"]["slack_length_m"] = L
+    text = modes_doc._conclusions([reach, slack])
+    rows = {r.split("|")[1].strip(): r for r in text.splitlines() if r.startswith("| fig")}
+    # the columns are every count of any study: fig4 has no (3, 3)
+    assert (
+        "| yes: reaches 250 m | yes: reaches 250 m | - | **no**: slack at 5.49 km |" in rows["fig4"]
+    )
+    assert "| - | yes: slack at 6.10 km | yes: slack at 16.90 km | - |" in rows["fig3"]
+    assert "Holds at every larger count: fig3 " in text
+    assert "Does not hold at every larger count: fig4." in text
+
+
 def test_committed_page_is_what_the_committed_studies_render():
     """docs/modes.md equals the rendering of docs/figures/modes/*.json (no stale page)."""
     figures = ROOT / "docs" / "figures" / "modes"

@@ -390,7 +390,88 @@ def render(studies: list[dict], report: Path, figures: Path) -> str:
             parts.append(f"\n![{s['scenario']}]({os.path.relpath(img, report.parent)})\n")
         parts.append("\n")
     parts.append(_findings(studies))
+    parts.append(_conclusions(studies))
     return "".join(parts)
+
+
+# the paper's conclusion each study tests: (its words, "reach" = retrieves to the final
+# length without slack, or "slack" = the tether goes slack; docs/reproduction.md)
+_CLAIMS = {
+    "fig2": ("the thrusters alone (Eqs. 13, 15, 18) retrieve 100 km -> 250 m taut", "reach"),
+    "fig3": (
+        "the length-rate law alone (Eq. 17) cannot finish: the tether goes slack (C1 = 0; "
+        "at about 6 km in the paper)",
+        "slack",
+    ),
+    "fig3-end_strain": (
+        "the length-rate law alone (Eq. 17) cannot finish, slack read as an end strain "
+        "reaching 0 (bowing included)",
+        "slack",
+    ),
+    "fig4": ("the mixed strategy (Eq. 17, then thrusters) retrieves to 250 m taut", "reach"),
+}
+
+
+def _outcome(case: dict) -> str:
+    s = case["summary"]
+    if case["status"] == "slack" and s.get("slack_length_m") is not None:
+        return f"slack at {s['slack_length_m'] / 1e3:.2f} km"
+    if case["status"] == "reached_final_length":
+        return f"reaches {s['final_length_m']:.0f} m"
+    return case["status"]
+
+
+def _holds(case: dict, kind: str) -> bool:
+    return case["status"] == ("reached_final_length" if kind == "reach" else "slack")
+
+
+def _conclusions(studies: list[dict]) -> str:
+    """The paper's conclusion per study, and whether it holds at each mode count."""
+    rows, held, broke = [], [], []
+    labels = sorted(
+        {k for s in studies for k in _mode_labels(s)},
+        key=lambda k: tuple(int(x) for x in k.strip("()").split(",")),
+    )
+    for s in studies:
+        claim = _CLAIMS.get(s["scenario"])
+        if claim is None or len(_mode_labels(s)) < 2:
+            continue
+        text, kind = claim
+        c = s["cases"]
+        cells = []
+        for k in ["A1-A8", *labels]:
+            if k not in c:
+                cells.append("-")
+                continue
+            cells.append(f"{'yes' if _holds(c[k], kind) else '**no**'}: {_outcome(c[k])}")
+        rows.append(f"| {s['scenario']} | {text} | " + " | ".join(cells) + " |")
+        more = [k for k in _mode_labels(s)[1:]]
+        (held if all(_holds(c[k], kind) for k in more) else broke).append(s["scenario"])
+    if not rows:
+        return ""
+    head = "| study | the paper's conclusion | A1-A8 | " + " | ".join(labels) + " |"
+    sep = "|---" * (3 + len(labels)) + "|"
+    out = [
+        "## The paper's conclusions with more modes\n\n",
+        "Whether each retrieval ends as the paper says (yes / **no**), and how it ends,"
+        " with the paper's laws unchanged:\n\n",
+        "\n".join([head, sep, *rows]) + "\n\n",
+    ]
+    if held:
+        out.append(
+            f"Holds at every larger count: {', '.join(held)} (for the slack studies: "
+            "the tether still goes slack, but at the lengths in the row, a larger, not a "
+            "smaller, failure than two modes show).\n\n"
+        )
+    if broke:
+        out.append(
+            f"Does not hold at every larger count: {', '.join(broke)}. The paper's "
+            "controller sees two modes per plane; with more, the modes it does not see grow "
+            "(the amplitude tables) until the tether goes slack, so its success in these "
+            "retrievals rests on the two-mode truncation. A controller for the tether with "
+            "more modes can be tuned on it (a spec's `modes`, above).\n"
+        )
+    return "".join(out) + "\n"
 
 
 def _status_line(study: dict, modal: list[str]) -> str:
