@@ -75,6 +75,7 @@ XDIST_GROUPS = {
     ("test_sweep_cluster.py", None): "dask-cluster",  # one local cluster, tests in order
     ("test_tuning.py", "short_case"): "tuning-short-case",  # one gradient program
     ("test_stiff.py", "fig4_qs"): "quasi-static-fig4",
+    ("test_assumed_modes.py", "short_sweep"): "assumed-modes-short-sweep",
 }
 # the files whose tests take longest (minutes: compiling gradients, whole notebooks):
 # started first on the free workers
@@ -82,6 +83,7 @@ LONGEST_FIRST = (
     "test_tuning.py",
     "test_notebooks.py",
     "test_stiff.py",
+    "test_assumed_modes.py",
     "test_sweep.py",
     "test_sweep_cluster.py",
     "test_mixed.py",

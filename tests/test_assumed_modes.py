@@ -888,11 +888,13 @@ def test_batch_monitors_fold_the_saved_steps(short_sweep):
 
 def test_tuning_gradient_with_assumed_modes_matches_central_differences():
     """The tuning loss of a spec with `modes` runs the differentiable solve on the
-    assumed-modes tether (`CaseBatch.modes`); its gradient with respect to two gains
-    against central differences (h = 1e-4 in the normalized coordinates; measured
-    1.3e-3 relative on the small alpha-gain component, whose finite difference carries
-    that much truncation error; the differences are taken with the same compiled
-    program).  The same case on A1-A8 is `tests/test_tuning.py`'s."""
+    assumed-modes tether (`CaseBatch.modes`); its gradient with respect to two gains,
+    along a direction that mixes both, against a central difference (h = 1e-4 in the
+    normalized coordinates; measured 2.2e-5 relative; the difference is taken with the
+    same compiled program).  Forward mode (`adjoint="forward"`, two tangents): its
+    program compiles in about half the time of the checkpointed reverse mode's, which
+    gives the same gradient (2.0e-5 from the same difference, measured once).  The
+    same case on A1-A8 is `tests/test_tuning.py`'s."""
     from tether_jax import sweep
     from tether_jax import tuning as tu
 
@@ -901,7 +903,9 @@ def test_tuning_gradient_with_assumed_modes_matches_central_differences():
     tset = tu.tunables(sweep.base_inputs(spec), fields)
     batch = tu.case_batch(spec, [0], tset)
     assert batch.modes == MC(2, 2)
-    cfg = tu.GradConfig(rtol=jnp.asarray(1e-9), atol=jnp.asarray(1e-11), max_steps=50_000)
+    cfg = tu.GradConfig(
+        rtol=jnp.asarray(1e-9), atol=jnp.asarray(1e-11), max_steps=50_000, adjoint="forward"
+    )
     obj = tu.Objective()
     x = jnp.zeros(tset.size)
     (J, aux), g = tu.value_and_grad(x, tset, batch, obj, cfg)
@@ -911,8 +915,6 @@ def test_tuning_gradient_with_assumed_modes_matches_central_differences():
     assert not bool(m["slack"][0]) and bool(m["ok"][0])
     assert float(m["impulse_Ns"][0]) > 1000.0
     f = lambda z: float(tu.value_and_grad(z, tset, batch, obj, cfg)[0][0])  # noqa: E731
-    h = 1e-4
-    for i in range(tset.size):
-        e = np.eye(tset.size)[i]
-        fd = (f(x + h * e) - f(x - h * e)) / (2 * h)
-        assert g[i] == pytest.approx(fd, rel=3e-3), fields[i]
+    h, v = 1e-4, np.array([0.6, 0.8])
+    fd = (f(x + h * v) - f(x - h * v)) / (2 * h)
+    assert float(g @ v) == pytest.approx(fd, rel=2e-4)

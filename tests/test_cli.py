@@ -72,6 +72,24 @@ def test_simulate_json_keys(tmp_path, capsys):
     assert (tmp_path / "fig2" / "fig2.png").stat().st_size > 10_000
 
 
+def test_simulate_prints_the_summary_before_writing_the_files(tmp_path):
+    """`run_preset` hands the summary over as soon as the retrieval is done (the CLI
+    prints it there: what "time to the summary" counts), then writes the files."""
+    from tether_jax.reports import run_preset
+    from tether_jax.solve import SolverConfig
+
+    seen = []
+
+    def on_summary(summary):
+        seen.append((summary["status"], (tmp_path / "fig2" / "history.csv").exists()))
+
+    summary, folder = run_preset(
+        "fig2", SolverConfig(max_steps=300, progress=False), tmp_path, on_summary=on_summary
+    )
+    assert seen == [(summary["status"], False)]
+    assert (folder / "history.csv").exists() and (folder / "fig2.png").exists()
+
+
 def test_modes_json(capsys):
     # independent references: fixed-length frequencies (notes sec. 4 table, 250 m) and
     # the exact static tensions 3 m_s w^2 L (subsatellite), + 1.5 rho_t w^2 L^2 (shuttle)

@@ -328,9 +328,9 @@ def kill_mid_solve_plugin(first: int, log: Path, marker: Path, delay: float = KI
             with open(log, "a") as f:
                 f.write(f"{self.key} {os.getpid()} {event} {time.time():.3f}\n")
 
-        def runner(self, solver, devices):
-            warm = (solver, devices) in _devices._RUNNERS
-            run = self.real(solver, devices)
+        def runner(self, solver, devices, modes=None):
+            warm = (solver, devices, modes) in _devices._RUNNERS
+            run = self.real(solver, devices, modes)
 
             def solve(*inputs):
                 if self.key.startswith(prefix) and self.arm():

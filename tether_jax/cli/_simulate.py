@@ -46,18 +46,23 @@ def cmd_simulate(args) -> int:
         raise CLIError(
             f"unknown scenario {args.scenario!r}; known scenarios: {', '.join(sorted(SCENARIOS))}"
         )
-    summary, out = run_preset(
+
+    def show(summary):  # printed before the files are written
+        if args.json:
+            print(json.dumps(summary), flush=True)
+        else:
+            print(f"{args.scenario}:")
+            print(format_summary(summary), flush=True)
+
+    _, out = run_preset(
         args.scenario,
         solver_config(args),
         args.out,
         printed_equations=args.printed_equations,
         longitudinal=args.longitudinal,
+        on_summary=show,
     )
-    if args.json:
-        print(json.dumps(summary))
-    else:
-        print(f"{args.scenario}:")
-        print(format_summary(summary))
+    if not args.json:
         print(f"  wrote {out}/")
     return 0
 

@@ -140,6 +140,7 @@ def run_preset(
     *,
     printed_equations: bool = False,
     longitudinal: str = "full",
+    on_summary=None,
 ) -> tuple[dict, Path]:
     """Simulate a preset scenario with the paper's parameters and write its results.
 
@@ -150,6 +151,9 @@ def run_preset(
         printed_equations: the paper's printed coefficients instead of the errata (the
             scenario's own slack criterion kept).
         longitudinal: "full" or "quasi_static" (`ModelOptions.longitudinal`).
+        on_summary: called with the JSON summary as soon as the retrieval is done, before
+            the files are written (the CLI prints it there: the history and the figure
+            take about a second more).
 
     Returns:
         (the JSON summary with "scenario" added, the folder written).
@@ -165,6 +169,8 @@ def run_preset(
     result = simulate(paper_params(), scenario, config=config)
     summary = summary_to_json(result)
     summary["scenario"] = name
+    if on_summary is not None:
+        on_summary(summary)
     folder = Path(out) / name
     write_json(summary, folder / "summary.json")
     write_history_csv(result.history, folder / "history.csv", HISTORY_UNITS)

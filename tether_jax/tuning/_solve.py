@@ -48,7 +48,7 @@ ADJOINTS = ("checkpoint", "direct", "backsolve", "forward")
 N_EXTRA = 5  # theta, smooth impulse (3), tension integral
 
 
-# where the extra states sit after the A1-A8 state (`_Layout.extra` for any model)
+# where the extra states sit after the A1-A8 state (after `_Layout.size` for any model)
 THETA = N_STATE
 
 
@@ -361,8 +361,8 @@ def solve_case(
         objective: the `Objective` (the impulse smoothing and the tension scales).
         config: the `GradConfig`.
         modes: None (A1-A8, the default) or the `assumed_modes.ModeCounts` of the
-            assumed-modes tether (static; what it does not model is refused by
-            `assumed_modes_system.check_supported`, at the spec).
+            assumed-modes tether (static; what it does not model is refused with a
+            `ValueError` by `assumed_modes_system.check_supported`).
 
     Returns:
         A dict of scalars (SI): impulse_{alpha,gamma,c}_Ns (smooth), impulse_Ns (sum),
@@ -373,6 +373,8 @@ def solve_case(
     """
     scenario = smooth_scenario(scenario, config.clip_sharpness, config.gate_width)
     sys = System(params, scenario.control, scenario.schedule, scenario.options)
+    if modes is not None:
+        ams.check_supported(sys)  # options are static; a concrete eccentricity is checked
     lay = _layout(scenario.options, modes)
     n = lay.size
     y0 = lay.initial(sys, scenario)
