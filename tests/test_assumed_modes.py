@@ -777,18 +777,15 @@ def test_sweep_spec_modes_is_validated_and_kept():
         dataclasses.replace(spec, set={**spec.set, "params.eccentricity": 0.01})
 
 
-# compared at 5e-5 relative (a few solver tolerances: the steps differ)
-_BATCH_VS_SINGLE = (
-    "impulse_alpha_Ns",
-    "impulse_gamma_Ns",
-    "impulse_c_Ns",
-    "impulse_total_Ns",
-    "min_tension_N",
-    "min_tension_length_m",
-    "max_abs_alpha_minus_pi_rad",
-    "max_abs_gamma_rad",
-    "final_abs_alpha_minus_pi_rad",
-    "final_abs_gamma_rad",
+# the summary of the short sweep: set by the final-length event (to 1e-9), not sampled
+# (NaN: nothing below 3 km, no slack), and the rest, compared at 5e-5 relative (a few
+# solver tolerances: the steps differ)
+_AT_THE_EVENT = ("retrieval_time_s", "retrieval_angle_rad", "orbits", "final_length_m")
+_NOT_SAMPLED = (
+    "slack_length_m",
+    "min_tension_below_3km_N",
+    "mean_tension_below_3km_N",
+    "max_tension_below_3km_N",
 )
 
 
@@ -820,17 +817,19 @@ def test_sweep_with_assumed_modes_equals_single_retrievals(short_sweep):
     length to 5e-13), and close to A1-A8 (the (2, 2) tether is A1-A8 plus the terms
     the paper drops)."""
     from tether_jax import simulate, sweep
+    from tether_jax.solve import ASSUMED_MODES_SUMMARY_NAMES
 
     spec, cols, singles = short_sweep
+    assert set(ASSUMED_MODES_SUMMARY_NAMES) <= set(cols)  # every summary name is a column
     assert list(cols["status_name"]) == ["reached_final_length"] * 2
     for i, r in enumerate(singles):
         assert r.status == int(cols["status"][i])
         assert abs(cols["num_steps"][i] - r.steps) < 0.05 * r.steps
-        for k in ("retrieval_time_s", "retrieval_angle_rad", "final_length_m"):
+        for k in _AT_THE_EVENT:
             assert cols[k][i] == pytest.approx(r.summary[k], rel=1e-9), k
-        for k in _BATCH_VS_SINGLE:
+        for k in sorted(set(ASSUMED_MODES_SUMMARY_NAMES) - set(_AT_THE_EVENT + _NOT_SAMPLED)):
             assert cols[k][i] == pytest.approx(r.summary[k], rel=5e-5), k
-        for k in ("slack_length_m", "mean_tension_below_3km_N", "min_tension_below_3km_N"):
+        for k in _NOT_SAMPLED:
             assert np.isnan(cols[k][i]) and np.isnan(r.summary[k])  # 15 km: none below 3 km
         assert cols["impulse_total_Ns"][i] > 1000.0  # the thrusters worked
         # measured: 3.1 % and 1.6 % below A1-A8 (the alpha thruster saturates at 2 N here)
