@@ -582,6 +582,36 @@ def test_retrieval_field_at_2_2_equals_a1_a8_without_elastic_amplitude(name, L):
         assert np.all(np.abs(np.asarray(T)[:2]) > 0.05)  # the thrusters act here
 
 
+@pytest.mark.parametrize("L", [40e3, 3e3])
+def test_tether_drag_at_2_2_is_a1_a8s_without_elastic_amplitude(L):
+    """`ModelOptions.tether_drag`: at (2, 2) and zero elastic amplitude the generalized
+    forces of the tether's drag are A1-A8's P (`aerodynamic_forces` with minus without
+    the option), the transverse rows times nu (the assumed-modes rows' units), and the
+    field with it equals A1-A8's with it; the drag is not negligible there."""
+    from tether_jax.model import aerodynamic_forces, context
+
+    sc = get_scenario("fig2", options=ModelOptions(tether_drag=True))
+    sys_ = System(paper_params(), sc.control, sc.schedule, sc.options)
+    modes = MC(2, 2)
+    eta = math.log(L / sys_.params.L_initial)
+    q8 = jnp.array([math.pi + 0.2, 0.05, 0, 0, 0, 0, 0, 0.0])
+    qd8 = jnp.array([0.01, -0.02, 0, 0, 0, 0, 0, 0.0])
+    ctx = context(sys_, 0.3, q8, qd8, jnp.asarray(eta))
+    Q = np.asarray(ams._tether_drag_forces(0.3, q8, q8, qd8, ctx, sys_, modes))
+    args = (sys_.params, ctx.orbit, 0.3, q8, qd8, ctx.eta_p, ctx.L)
+    P = np.asarray(aerodynamic_forces(*args, sc.options)) - np.asarray(
+        aerodynamic_forces(*args, ModelOptions())
+    )
+    nu = float(ctx.nd.nu)
+    expected = P * np.array([1, 1, nu, nu, nu, nu, 1, 1])
+    np.testing.assert_allclose(Q, expected, rtol=1e-12, atol=1e-14 * np.abs(expected).max())
+    assert np.abs(P[2:6]).max() > 0 and np.abs(P[:2]).max() > 0
+    y = paper_state(q8, qd8).at[ETA].set(eta)
+    ref_f = np.asarray(paper_field(0.3, y, sys_))
+    qdd, _, _ = ams.accelerations_and_thrusts(0.3, q8, qd8, jnp.asarray(eta), sys_, modes)
+    np.testing.assert_allclose(np.asarray(qdd), ref_f[8:16], rtol=0, atol=1e-12)
+
+
 def test_subsatellite_forces_are_eq8_at_2_2():
     """Q = J_s^T F / (m_s L thetadot^2) of a thrust vector at a state with elastic
     amplitudes equals Eq. 8's S (`control_forces`) in the alpha and gamma rows and
@@ -648,14 +678,13 @@ def test_paper_view_and_end_strains():
 
 
 def test_unsupported_options_are_refused():
-    """An eccentric orbit, the tether's drag, Kelvin-Voigt and the quasi-static model:
-    a ValueError naming what is not modelled, before any compute."""
+    """An eccentric orbit, Kelvin-Voigt and the quasi-static model: a ValueError naming
+    what is not modelled, before any compute."""
     from tether_jax.solve import simulate_assumed_modes
 
     sc = get_scenario("fig4")
     cases = [
         (paper_params(eccentricity=0.01), sc, "circular"),
-        (paper_params(), get_scenario("fig4", options=ModelOptions(tether_drag=True)), "drag"),
         (paper_params(), get_scenario("fig4", options=ModelOptions(kelvin_voigt=True)), "Kelvin"),
         (
             paper_params(),

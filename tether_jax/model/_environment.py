@@ -191,14 +191,12 @@ def subsatellite_drag(p: Params, orbit: Orbit, theta, q, qd, eta_p, L):
     return _subsatellite_drag(p, _kinematics(p, orbit, theta, q, qd, eta_p, L))
 
 
-def _tether_drag_forces(p: Params, kin, q, L):
-    """Distributed drag on the rigid chord (elastic velocities neglected)."""
-    i, j, k = kin["i"], kin["j"], kin["k"]
+def _line_drag(p: Params, kin, L):
+    """The drag per unit length [N/m] on the rigid chord (elastic velocities neglected)
+    at the quadrature nodes `_XI`: (nodes, 3), orbital-frame components."""
+    j = kin["j"]
     thetadot = kin["thetadot"]
     L_dot = kin["ell_dot"] / kin["cs"]  # reel-in speed of every material point (approx.)
-    xi = jnp.asarray(_XI)
-    w = jnp.asarray(_W)
-    sqrt2 = jnp.sqrt(2.0)
 
     def line_force(x):
         r_rel = x * L * j
@@ -209,7 +207,39 @@ def _tether_drag_forces(p: Params, kin, q, L):
         f = -0.5 * atmospheric_density(h) * p.tether_drag_coefficient * p.tether_diameter
         return f * speed * v_n  # [N/m]
 
-    f = jnp.stack([line_force(x) for x in _XI])  # (8 nodes, 3)
+    return jnp.stack([line_force(x) for x in _XI])
+
+
+def tether_line_drag(p: Params, orbit: Orbit, theta, q, qd, eta_p, L):
+    """The tether's drag per unit length, as `aerodynamic_forces` applies it with
+    `ModelOptions.tether_drag`: on the rigid chord, elastic velocities neglected, at
+    8 Gauss-Legendre nodes along the tether.
+
+    Args:
+        p: the physical parameters.
+        orbit: the shuttle's orbit at theta.
+        theta: true anomaly [rad].
+        q: the coordinates (8,) (the chord: alpha, gamma, C1 + C2).
+        qd: q' (8,).
+        eta_p: eta'.
+        L: the unstretched length [m].
+
+    Returns:
+        (xi (nodes,), weights (nodes,) on [0, 1], force per unit length (nodes, 3) [N/m]
+        in orbital-frame components).
+    """
+    kin = _kinematics(p, orbit, theta, q, qd, eta_p, L)
+    return jnp.asarray(_XI), jnp.asarray(_W), _line_drag(p, kin, L)
+
+
+def _tether_drag_forces(p: Params, kin, q, L):
+    """Distributed drag on the rigid chord (elastic velocities neglected)."""
+    i, k = kin["i"], kin["k"]
+    thetadot = kin["thetadot"]
+    xi = jnp.asarray(_XI)
+    w = jnp.asarray(_W)
+    sqrt2 = jnp.sqrt(2.0)
+    f = _line_drag(p, kin, L)  # (8 nodes, 3)
     fi, fk = f @ i, f @ k
     phi1 = sqrt2 * jnp.sin(jnp.pi * xi)
     phi2 = sqrt2 * jnp.sin(2.0 * jnp.pi * xi)

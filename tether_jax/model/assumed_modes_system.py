@@ -18,7 +18,10 @@ T_gamma along i, out of plane; T_c along j, the tether): at n = p = 2 Q reproduc
 S_alpha = (1 + C1 + C2) T_alpha cos(gamma), S_gamma = -(1 + C1 + C2) T_gamma and the
 C rows' T_c (`tests/test_assumed_modes.py`).  The subsatellite's drag is
 `_environment.subsatellite_drag`, evaluated on the paper view (exact: it depends on the
-subsatellite's position and velocity only).
+subsatellite's position and velocity only).  With `ModelOptions.tether_drag` the
+tether's drag is A1-A8's line force on the rigid chord (elastic velocities neglected,
+`_environment.tether_line_drag`), projected by virtual work on the exact positions of
+every mode (`_tether_drag_forces`; at zero elastic amplitude it is A1-A8's).
 
 Length.  eta' comes from the scenario's schedule on the paper view; eta'' is its exact
 derivative along the trajectory (a jvp, affine in q''), so the equations stay affine in
@@ -26,8 +29,8 @@ q'': (M + d g^T) q'' = -r0, with M the fixed-length mass matrix, d = dr/d eta'' 
 d eta''/dq'' (`accelerations_and_thrusts`).
 
 Not supported (a clear `ValueError` from `check_supported`): eccentric orbits (the
-energies are those of a circular orbit), the tether's own drag, Kelvin-Voigt damping,
-and the quasi-static longitudinal model.
+energies are those of a circular orbit), Kelvin-Voigt damping, and the quasi-static
+longitudinal model.
 
 State (`state_size(modes)` = 2 size + 5): [q (size), q' (size), eta, t [s],
 I_alpha, I_gamma, I_c [N s]], primes d/dtheta, as `_state.py` but with the
@@ -41,7 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import assumed_modes as am
-from ._environment import subsatellite_drag, tether_frame
+from ._environment import subsatellite_drag, tether_frame, tether_line_drag
 from ._options import ModelOptions
 from ._params import Params
 from ._state import length
@@ -163,14 +166,14 @@ def check_supported(sys: System) -> None:
         sys: the `System`.
 
     Raises:
-        ValueError: an eccentric orbit, tether drag, Kelvin-Voigt damping or the
+        ValueError: an eccentric orbit, Kelvin-Voigt damping or the
             quasi-static longitudinal model.
     """
     o = sys.options
-    if o.tether_drag or o.kelvin_voigt:
+    if o.kelvin_voigt:
         raise ValueError(
-            "the assumed-modes retrieval models neither the tether's drag nor Kelvin-Voigt "
-            "damping (ModelOptions.tether_drag / kelvin_voigt must be False)"
+            "the assumed-modes retrieval does not model Kelvin-Voigt damping "
+            "(ModelOptions.kelvin_voigt must be False)"
         )
     if o.longitudinal != "full":
         raise ValueError(
@@ -194,6 +197,17 @@ def _subsatellite_jacobian(q, modes: am.ModeCounts):
     return jax.jacfwd(r_s)(q)
 
 
+def _tether_drag_forces(theta, q, q8, qd8, ctx, sys: System, modes: am.ModeCounts):
+    """The generalized forces of the tether's drag (`ModelOptions.tether_drag`): A1-A8's
+    line force f(xi) on the rigid chord (`_environment.tether_line_drag`), by virtual
+    work on the exact positions, Q = L int J(xi)^T f dxi / (m_s L thetadot^2) with
+    J = d(r(xi) / L)/dq.  At zero elastic amplitude this is A1-A8's P (its transverse
+    rows scaled by nu, the assumed-modes rows' units)."""
+    xi, w, f = tether_line_drag(sys.params, ctx.orbit, theta, q8, qd8, ctx.eta_p, ctx.L)
+    J = jax.vmap(lambda x: jax.jacfwd(lambda qq: am._point(qq, x, modes))(q))(xi)
+    return ctx.L * jnp.einsum("n,nks,nk->s", w, J, f) / ctx.scale
+
+
 def _parts(theta, q, qd, eta, sys: System, modes: am.ModeCounts):
     """(T, the `Context`, the residual r(q'', eta''), eta''(q'')) at this state."""
     p = sys.params
@@ -205,6 +219,8 @@ def _parts(theta, q, qd, eta, sys: System, modes: am.ModeCounts):
     F = T[0] * k + T[1] * i + T[2] * j  # Eq. 8's directions
     F = F + subsatellite_drag(p, ctx.orbit, theta, q8, qd8, ctx.eta_p, ctx.L)
     Q = _subsatellite_jacobian(q, modes).T @ (F / ctx.scale)
+    if sys.options.tether_drag:
+        Q = Q + _tether_drag_forces(theta, q, q8, qd8, ctx, sys, modes)
     nu, omega_c2 = ctx.nd.nu, ctx.nd.omega_c2
 
     def eta_pp(qdd):
