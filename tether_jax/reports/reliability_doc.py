@@ -394,8 +394,10 @@ SUB="--subset 200 --subset-p0 0.2 --subset-levels 8"
 tether-jax reliability $S4 --label fig4-paper --iterations 8 --samples 500 --chunk 64 $SUB
 tether-jax reliability $S4 --label fig4-tuned --values $T4 --iterations 8 --samples 500 \\
     --chunk 64 $SUB
-tether-jax reliability $S2 --label fig2-paper --iterations 8 --samples 500 --monte-carlo 500
-tether-jax reliability $S2 --label fig2-tuned --values $T2 --iterations 8 --samples 500
+tether-jax reliability $S2 --label fig2-paper --iterations 8 --samples 500 --monte-carlo 500 \\
+    --subset 500 --subset-p0 0.1
+tether-jax reliability $S2 --label fig2-tuned --values $T2 --iterations 8 --samples 500 \\
+    --subset 500 --subset-p0 0.1
 tether-jax reliability $S2 --label fig2-tuned-floor0.77 --values $T2 --tension-floor 0.77 \\
     --iterations 8 --samples 500 --monte-carlo 1200 --subset 500 --subset-p0 0.1
 tether-jax reliability-report out/reliability/*/result.json       # this page
@@ -405,10 +407,10 @@ The tuned gains are those of docs/tuning.md (`--values` reads the "tuned" table)
 analyses check importance sampling against independent plain Monte Carlo: the paper's
 Fig. 2 gains, where failures are common (P ~ 0.4), and the tuned Fig. 2 gains against a
 0.77 N floor instead of 0.2 N, a case with P ~ 1e-2 (the floor, rather than a milder
-dispersion, moves P there: the inputs' laws stay those of the spec); the second is also
-estimated by subset simulation, the method run on Fig. 4, where FORM finds no failure
-region. The analyses without a subset-simulation column entry are those of an earlier
-version of the code (same margin, model and FORM; the page keeps their summaries).
+dispersion, moves P there: the inputs' laws stay those of the spec). Every Fig. 2
+analysis is also estimated by subset simulation (an estimator independent of FORM and
+of the importance density), the method run on Fig. 4, where FORM finds no failure
+region.
 
 ## Method
 
