@@ -27,16 +27,16 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from ..model import Params, Scenario, System, length, validate_tree
+from ..model import Params, Scenario, System, length
 from ..model import assumed_modes as am
 from ..model import assumed_modes_system as ams
 from ._events import make_event
 from ._monitor import FLOOR_REGION_M, NONE, MonitoredSolver
 from ._simulate import (
     SolverConfig,
-    _batch_size,
     _check_types,
     _config,
+    check_batch,
     float_leaves_as_arrays,
     inputs_valid,
 )
@@ -549,21 +549,14 @@ def simulate_assumed_modes_batch(
         raise ValueError(f"modes must be an assumed_modes.ModeCounts, got {modes!r}")
     _check_types(params, scenario)
     cfg = _config(config, {})
-    sizes = {
-        name: _batch_size(name, tree)
-        for name, tree, batched in (
-            ("params", params, batch_params),
-            ("scenario", scenario, batch_scenario),
-        )
-        if batched
-    }
-    if not sizes:
-        raise ValueError("simulate_assumed_modes_batch: batch params or scenario (or both)")
-    if len(set(sizes.values())) > 1:
-        raise ValueError(
-            "batch sizes differ: " + ", ".join(f"{k} has {v} members" for k, v in sizes.items())
-        )
-    validate_tree((params, scenario))
+    check_batch(
+        params,
+        scenario,
+        batch_params,
+        batch_scenario,
+        "simulate_assumed_modes_batch",
+        "simulate_assumed_modes",
+    )
     ams.check_supported(_system(params, scenario))
     params, scenario, cfg = float_leaves_as_arrays(params, scenario, cfg)
     fn = _am_batched(0 if batch_params else None, 0 if batch_scenario else None)

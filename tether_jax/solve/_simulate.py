@@ -696,22 +696,7 @@ def simulate_batch(
     """
     _check_types(params, scenario)
     cfg = _config(config, overrides)
-    sizes = {}
-    for name, tree, batched in (
-        ("params", params, batch_params),
-        ("scenario", scenario, batch_scenario),
-    ):
-        if batched:
-            sizes[name] = _batch_size(name, tree)
-    if len(set(sizes.values())) > 1:
-        raise ValueError(
-            "batch sizes differ: " + ", ".join(f"{k} has {v} members" for k, v in sizes.items())
-        )
-    if not sizes:
-        raise ValueError(
-            "simulate_batch: batch params or scenario (or both); for one retrieval use simulate"
-        )
-    validate_tree((params, scenario))
+    check_batch(params, scenario, batch_params, batch_scenario, "simulate_batch", "simulate")
     cfg = dataclasses.replace(cfg, progress=False)
     params, scenario, cfg = float_leaves_as_arrays(params, scenario, cfg)
     p_axis = 0 if batch_params else None
@@ -752,6 +737,28 @@ def _check_unbatched(params: Params, scenario: Scenario):
                 f"scenario.{name} has shape {shape}, not (8,): this scenario "
                 f"is a batch; use simulate_batch(..., batch_scenario=True)"
             )
+
+
+def check_batch(params, scenario, batch_params, batch_scenario, who: str, single: str):
+    """The checks of a batched entry point (`simulate_batch`, and the assumed-modes
+    one): the batched inputs carry one common leading size, something is batched, and
+    every value is valid (`validate_tree`); `ValueError` naming the problem."""
+    sizes = {}
+    for name, tree, batched in (
+        ("params", params, batch_params),
+        ("scenario", scenario, batch_scenario),
+    ):
+        if batched:
+            sizes[name] = _batch_size(name, tree)
+    if len(set(sizes.values())) > 1:
+        raise ValueError(
+            "batch sizes differ: " + ", ".join(f"{k} has {v} members" for k, v in sizes.items())
+        )
+    if not sizes:
+        raise ValueError(
+            f"{who}: batch params or scenario (or both); for one retrieval use {single}"
+        )
+    validate_tree((params, scenario))
 
 
 def _batch_size(name: str, tree) -> int:
