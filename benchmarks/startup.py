@@ -8,6 +8,9 @@ folder (cold: every program compiled), then again with the folder the first run 
 
 * `tether-jax simulate fig4` (target: warm <= 5 s from command start to the summary);
 * `tether-jax simulate fig2 --longitudinal quasi_static`;
+* the same fig4 command with TETHER_JAX_EXPORTS=off: the baseline of the exported
+  programs (`tether_jax/solve/_exported.py`), which a warm process loads instead of
+  tracing and lowering the solve again;
 * the same fig4 command with EQX_ON_ERROR=raise: equinox's runtime checks stay host
   callbacks, which JAX does not write to its cache, so warm is no faster than cold (the
   reason tether_jax defaults EQX_ON_ERROR to "nan", `tether_jax/_runtime.py`);
@@ -52,6 +55,10 @@ def cases(args) -> dict[str, tuple[list[str], dict]]:
             exe + ["simulate", "fig2", "--longitudinal", "quasi_static", "--no-progress"],
             {},
         ),
+        "simulate fig4, exported programs off": (
+            exe + ["simulate", "fig4", "--no-progress"],
+            {"TETHER_JAX_EXPORTS": "off"},
+        ),
         "simulate fig4, EQX_ON_ERROR=raise": (
             exe + ["simulate", "fig4", "--no-progress"],
             {"EQX_ON_ERROR": "raise"},
@@ -63,7 +70,8 @@ def cases(args) -> dict[str, tuple[list[str], dict]]:
             {"MPLBACKEND": "agg"},
         )
     if args.quick:
-        out = {k: v for k, v in out.items() if k in ("import tether_jax", "simulate fig4")}
+        keep = ("import tether_jax", "simulate fig4", "simulate fig4, exported programs off")
+        out = {k: v for k, v in out.items() if k in keep}
     return out
 
 
@@ -106,13 +114,16 @@ def main(argv=None) -> int:
             env.pop("JAX_COMPILATION_CACHE_DIR", None)
             cold, cold_summary = timed(cmd, env, Path(work))
             warm = [timed(cmd, env, Path(work)) for _ in range(args.repeat)]
-            entries = len(os.listdir(cache))
+            entries = len([p for p in Path(cache).iterdir() if p.is_file()])
+            exported = Path(cache) / "exported"
+            programs = len(os.listdir(exported)) if exported.is_dir() else 0
         row = {
             "case": name,
             "cold_s": round(cold, 2),
             "warm_s": round(statistics.median(w for w, _ in warm), 2),
             "warm_runs_s": [round(w, 2) for w, _ in warm],
             "cache_entries": entries,
+            "exported_programs": programs,
             "env": extra,
         }
         if cold_summary is not None:  # a `simulate`: also the time to its summary
@@ -124,7 +135,7 @@ def main(argv=None) -> int:
         )
         print(
             f"{name:36s} cold {cold:7.1f} s   warm {row['warm_s']:6.1f} s{to_summary}   "
-            f"({entries} cache entries)",
+            f"({entries} cache entries, {programs} exported programs)",
             flush=True,
         )
     target = next((r for r in rows if r["case"] == "simulate fig4"), None)

@@ -197,10 +197,13 @@ def test_a_segmented_run_traces_and_compiles_one_segment_program(to_30km, monkey
     """Every segment of `simulate` runs the same program: the first segment's carry held
     a Python bool (the step-size controller's init) where later ones hold a traced one,
     and each `simulate` traced and compiled its segment program twice (seen in the
-    compile log of a warm `tether-jax simulate fig4`: two `_run_segment` cache keys)."""
+    compile log of a warm `tether-jax simulate fig4`: two `_run_segment` cache keys).
+    Traced here with the exported programs off (`solve._exported`: a warm process
+    traces nothing); then the exported program, loaded or exported by this call, gives
+    the traced one's result bit for bit."""
     import jax
 
-    from tether_jax.solve import _simulate
+    from tether_jax.solve import _exported, _simulate
 
     jax.clear_caches()  # no program of an earlier test reused
     calls = []
@@ -210,10 +213,20 @@ def test_a_segmented_run_traces_and_compiles_one_segment_program(to_30km, monkey
         calls.append(1)
         return real(*args)
 
+    monkeypatch.setenv(_exported.EXPORTS_ENV, "off")
     monkeypatch.setattr(_simulate, "_segment", counting)
     r = tj.simulate(to_30km, tj.get_scenario("fig2"), segment_steps=150, **SEGMENT_RUN)
     assert int(r.stats["num_steps"]) > 5 * 150  # ~6 segments
     assert len(calls) == 1
+    monkeypatch.undo()
+    if _exported.exports_folder() is None:
+        return  # the compilation cache, and with it the exported programs, are off
+    e = tj.simulate(to_30km, tj.get_scenario("fig2"), segment_steps=150, **SEGMENT_RUN)
+    assert any(_simulate._run_segment.exported_programs.values())  # the exported path ran
+    for name in ("summary", "history", "final_state", "stats"):
+        a, b = getattr(r, name), getattr(e, name)
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y), err_msg=name)
 
 
 def test_max_steps_counts_whole_segments(to_30km):

@@ -15,6 +15,7 @@ from ._assumed_modes import (
 )
 from ._diffrax_compat import resolve_root_finder_tols
 from ._events import make_event, retrieval_events, root_tol_for
+from ._exported import exported_jit, exports_folder
 from ._monitor import (
     FLOOR_REGION_M,
     MONITOR_NAMES,
@@ -67,6 +68,8 @@ __all__ = [
     "Status",
     "as_solver",
     "assumed_modes_state_at",
+    "exported_jit",
+    "exports_folder",
     "float_leaves_as_arrays",
     "inputs_valid",
     "make_event",

@@ -31,6 +31,7 @@ from ..model import Params, Scenario, System, length
 from ..model import assumed_modes as am
 from ..model import assumed_modes_system as ams
 from ._events import make_event
+from ._exported import exported_jit
 from ._monitor import FLOOR_REGION_M, NONE, MonitoredSolver
 from ._simulate import (
     SolverConfig,
@@ -130,7 +131,7 @@ def _retrieval(params, scenario, cfg, modes: am.ModeCounts, saveat, monitors=Non
     return sol, _status(params, scenario, sol)
 
 
-@eqx.filter_jit
+@exported_jit
 def _solve_steps(params, scenario, cfg, modes: am.ModeCounts):
     sol, status = _retrieval(params, scenario, cfg, modes, diffrax.SaveAt(steps=True))
     return status, sol.ts, sol.ys, sol.stats["num_steps"]
@@ -167,7 +168,7 @@ def _thrusts(params, scenario, modes, ts, ys):
     return jax.vmap(one)(ts, ys)
 
 
-_thrusts_jit = eqx.filter_jit(_thrusts)
+_thrusts_jit = eqx.filter_jit(_thrusts)  # one shape per run: not worth keeping
 
 
 class AssumedModesRun(eqx.Module):
@@ -506,8 +507,9 @@ _AM_BATCHED: dict = {}
 def _am_batched(p_axis, s_axis):
     key = (p_axis, s_axis)
     if key not in _AM_BATCHED:
-        _AM_BATCHED[key] = eqx.filter_jit(
-            eqx.filter_vmap(_solve_summary, in_axes=(p_axis, s_axis, None, None))
+        _AM_BATCHED[key] = exported_jit(
+            eqx.filter_vmap(_solve_summary, in_axes=(p_axis, s_axis, None, None)),
+            name=f"assumed_modes_batch_{p_axis}_{s_axis}",
         )
     return _AM_BATCHED[key]
 

@@ -41,6 +41,7 @@ from ..model import (
 from ..progress import RetrievalProgress
 from ._diffrax_compat import resolve_root_finder_tols
 from ._events import retrieval_events
+from ._exported import exported_jit
 from ._monitor import (
     FLOOR_REGION_M,
     MONITOR_NAMES,
@@ -527,28 +528,28 @@ def _summary(sys: System, theta_end, y_end, status, hist):
     }
 
 
-@eqx.filter_jit
+@exported_jit
 def _plan_full(params: Params, scenario: Scenario, cfg: SolverConfig):
     sys, y0, t1, ts, valid = _plan(params, scenario, cfg)
     return sys, _start(sys, _with_monitors(sys, y0), 0.0, t1, cfg), t1, ts, valid
 
 
-@eqx.filter_jit
+@exported_jit
 def _run_segment(sys: System, carry: Carry, t1, ts, cfg: SolverConfig, phase: str, model: str):
     event, n = _phase_events(sys, phase, model)
     return _segment(sys, carry, t1, ts, cfg, event, n, min(cfg.segment_steps, cfg.max_steps))
 
 
-_finish_jit = eqx.filter_jit(_finish)
+_finish_jit = exported_jit(_finish)
 
 
-_two_phase_start_jit = eqx.filter_jit(_two_phase_start)
+_two_phase_start_jit = exported_jit(_two_phase_start)
 
 
-_finish_two_phase_jit = eqx.filter_jit(_finish_two_phase)
+_finish_two_phase_jit = exported_jit(_finish_two_phase)
 
 
-@eqx.filter_jit
+@exported_jit
 def _second_phase_start(sys: System, seg1: Segment, start_reduced, t1, cfg: SolverConfig):
     switched, y2, theta_s, t1_second = _handover(sys, seg1, start_reduced, t1)
     return switched, _start(sys, y2, theta_s, t1_second, cfg), t1_second
@@ -784,7 +785,10 @@ def _batch_size(name: str, tree) -> int:
 def _batched(p_axis, s_axis):
     key = (p_axis, s_axis)
     if key not in _BATCHED:
-        _BATCHED[key] = eqx.filter_jit(eqx.filter_vmap(solve, in_axes=(p_axis, s_axis, None)))
+        _BATCHED[key] = exported_jit(
+            eqx.filter_vmap(solve, in_axes=(p_axis, s_axis, None)),
+            name=f"solve_batch_{p_axis}_{s_axis}",
+        )
     return _BATCHED[key]
 
 

@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..model.assumed_modes import ModeCounts
+from ..solve import exported_jit
 from ..sweep import draw, make_batch
 from ._objective import Objective
 from ._solve import GradConfig, case_loss
@@ -144,13 +145,13 @@ def batch_loss(
     return aggregate(losses, cvar), (losses, terms, metrics)
 
 
-@eqx.filter_jit
+@exported_jit
 def value_and_grad(
     x, tset: Tunables, batch: CaseBatch, objective: Objective, config: GradConfig, cvar=None
 ):
     """`batch_loss` and its gradient, jitted.
 
-    `value_and_grad.lower(...)` compiles it ahead of time.  Reverse mode through the
+    Kept across processes (`solve.exported_jit`).  Reverse mode through the
     configured adjoint, or forward mode (jax.jacfwd) with adjoint "forward".
 
     Args:
@@ -171,7 +172,7 @@ def value_and_grad(
     return jax.value_and_grad(fn, has_aux=True)(x)
 
 
-_loss_only_jit = eqx.filter_jit(batch_loss)
+_loss_only_jit = exported_jit(batch_loss)
 
 
 def loss_only(
