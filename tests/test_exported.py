@@ -11,6 +11,7 @@ import subprocess
 import sys
 import textwrap
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -140,3 +141,17 @@ def test_the_folder_keeps_the_most_recently_used_programs(tmp_path):
         os.utime(p, (t, t))
     _exported._prune(tmp_path, limit=2500)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["p1.pkl", "p2.pkl"]  # p0 oldest
+
+
+def test_a_program_with_a_host_callback_runs_traced_without_a_warning(folder, recwarn):
+    """jax.export refuses host callbacks (equinox's checks under EQX_ON_ERROR=raise): the
+    program is traced in every process, as the persistent cache would not keep it
+    either; the user chose that mode, so no warning."""
+
+    def program(x):
+        return jax.pure_callback(lambda v: v * 2, jax.ShapeDtypeStruct(x.shape, x.dtype), x)
+
+    f = exported_jit(program)
+    np.testing.assert_array_equal(np.asarray(f(jnp.arange(2.0))), [0.0, 2.0])
+    assert list(f.exported_programs.values()) == [False]
+    assert not list(folder.iterdir()) and not recwarn.list

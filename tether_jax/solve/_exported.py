@@ -311,6 +311,12 @@ def _prepare(fn: Callable, name: str, signature, folder: Path):
     if loaded is None:
         try:
             loaded = _export(fn, signature)
+        except NotImplementedError as e:
+            if "host_callbacks" not in str(e):
+                raise
+            # a program with host callbacks (equinox's checks under EQX_ON_ERROR=raise):
+            # jax.export refuses them, as the persistent cache does; traced every time
+            return None
         except Exception as e:
             warnings.warn(
                 f"tether_jax: {name} could not be exported ({type(e).__name__}: {e}); it "
