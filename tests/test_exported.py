@@ -155,3 +155,22 @@ def test_a_program_with_a_host_callback_runs_traced_without_a_warning(folder, re
     np.testing.assert_array_equal(np.asarray(f(jnp.arange(2.0))), [0.0, 2.0])
     assert list(f.exported_programs.values()) == [False]
     assert not list(folder.iterdir()) and not recwarn.list
+
+
+def test_an_edited_script_exports_its_program_again(tmp_path):
+    """A function from outside the package is keyed on the file that defines it too: an
+    edit gives a new program, not the stale one."""
+    first = _run(tmp_path)
+    script = tmp_path / "script.py"
+    edited = SCRIPT.replace("jnp.arange(3.0))  # LAPACK", "2 * jnp.arange(3.0))  # LAPACK")
+    assert edited != SCRIPT
+    script.write_text(edited)
+    full = {k: v for k, v in os.environ.items() if k != _exported.EXPORTS_ENV}
+    full["TETHER_JAX_CACHE_DIR"] = str(tmp_path / "cache")
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, env=full)
+    assert r.returncode == 0, r.stderr
+    second = json.loads(r.stdout.strip().splitlines()[-1])
+    assert second["traces"] == 2  # exported again, not loaded
+    np.testing.assert_allclose(
+        [float(v) for v in second["y"]], [2 * float(v) for v in first["y"]], rtol=1e-14
+    )

@@ -6,11 +6,11 @@ still traces the Python code and lowers it to StableHLO before the cache lookup 
 `exported_jit(fn)` is `eqx.filter_jit(fn)` that also keeps the lowered program itself
 (`jax.export`, pickled) in the folder `exported/` of the compilation cache, under a key
 computed *without* tracing: the function's name, the structure and static values of its
-arguments, the shapes and dtypes of their arrays, the package's source code, the
-versions of JAX, jaxlib, diffrax, equinox, lineax and optimistix, and the JAX settings
-that change a trace.  A later process with the same key loads that program and compiles
-it (through the persistent cache: a load, not a compile), skipping the tracing and the
-lowering.
+arguments, the shapes and dtypes of their arrays, the package's source code (and the
+file that defines a function from outside it), the versions of JAX, jaxlib, diffrax,
+equinox, lineax and optimistix, and the JAX settings that change a trace.  A later
+process with the same key loads that program and compiles it (through the persistent
+cache: a load, not a compile), skipping the tracing and the lowering.
 
 It is off whenever the compilation cache is off (`TETHER_JAX_CACHE_DIR=off`) and on its
 own with `TETHER_JAX_EXPORTS=off`.  Anything that goes wrong while exporting or loading
@@ -100,6 +100,22 @@ def _code_digest() -> str:
         h.update(f.relative_to(root).as_posix().encode())
         h.update(f.read_bytes())
     return h.hexdigest()
+
+
+def _source_digest(fn: Callable) -> str | None:
+    """What the key holds of fn's own code: "" for a function of this package (its
+    source is in `_code_digest`), else a hash of the file that defines it (None: no
+    file, e.g. a function typed at a prompt; it is not exported).  Helpers that such a
+    function calls from other modules are not hashed: edit them and clear the folder."""
+    target = inspect.unwrap(fn)
+    module = getattr(target, "__module__", None) or ""
+    if module == "tether_jax" or module.startswith("tether_jax."):
+        return ""
+    try:
+        path = inspect.getsourcefile(target)
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest() if path else None
+    except (TypeError, OSError):
+        return None
 
 
 def _settings() -> tuple:
@@ -246,7 +262,8 @@ def exported_jit(fn: Callable, *, name: str | None = None) -> Callable:
     Safe to call from several threads (the sweeps' one per device): a signature is
     prepared once.
 
-    The key holds fn's name, module and arguments, and the package's source: fn must
+    The key holds fn's name, module and arguments, the package's source and, for a
+    function defined outside the package, the source file that defines it: fn must
     depend on nothing else (a module-level function, or a wrapper such as
     `eqx.filter_vmap` of one, whose settings are in `name`); a closure is refused.
 
@@ -301,8 +318,13 @@ def exported_jit(fn: Callable, *, name: str | None = None) -> Callable:
 def _prepare(fn: Callable, name: str, signature, folder: Path):
     """The runner of one call signature: loaded from `folder`, else exported there
     (None: this signature cannot be exported, use the traced program)."""
+    source = _source_digest(fn)
+    if source is None:
+        return None
     try:
-        key = _canonical_bytes((name, getattr(fn, "__module__", None), signature, _settings()))
+        key = _canonical_bytes(
+            (name, getattr(fn, "__module__", None), source, signature, _settings())
+        )
     except Exception:  # a static value that cannot be pickled (e.g. a local function)
         return None
     digest = hashlib.sha256(key + _code_digest().encode()).hexdigest()[:32]
