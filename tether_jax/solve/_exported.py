@@ -30,7 +30,6 @@ import inspect
 import io
 import os
 import pickle
-import tempfile
 import threading
 import warnings
 from collections.abc import Callable
@@ -38,6 +37,8 @@ from pathlib import Path
 
 import equinox as eqx
 import jax
+
+from ..io import write_bytes_atomic
 
 EXPORTS_ENV = "TETHER_JAX_EXPORTS"
 OFF_VALUES = ("off", "0", "false", "no", "none")
@@ -187,16 +188,8 @@ def _prune(folder: Path, limit: int = MAX_FOLDER_BYTES) -> None:
 
 def _store(path: Path, exported, output) -> None:
     body = {"format": FORMAT, "exported": exported, "output": output}
-    data = pickle.dumps(body)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_bytes_atomic(path, pickle.dumps(body))
     _prune(path.parent)
 
 
