@@ -174,3 +174,23 @@ def test_an_edited_script_exports_its_program_again(tmp_path):
     np.testing.assert_allclose(
         [float(v) for v in second["y"]], [2 * float(v) for v in first["y"]], rtol=1e-14
     )
+
+
+def test_the_source_fingerprint_follows_the_code_and_the_versions():
+    """The key's code part (`version.source_fingerprint`, shared with the reliability
+    checkpoints): the same code gives the same digest, other files or other installed
+    versions another."""
+    from tether_jax.reliability import code_fingerprint
+    from tether_jax.version import source_fingerprint
+
+    a = source_fingerprint(("solve",), ("jax",))
+    assert a == source_fingerprint(("solve",), ("jax",)) and len(a) == 64
+    assert a != source_fingerprint(("model",), ("jax",))
+    assert a != source_fingerprint(("solve",), ("jax", "no-such-distribution"))
+    assert source_fingerprint() != source_fingerprint(("solve",))
+    assert (
+        code_fingerprint()
+        == source_fingerprint(
+            ("model", "solve", "sweep", "tuning", "reliability"), ("jax", "diffrax")
+        )[:16]
+    )

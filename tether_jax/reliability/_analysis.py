@@ -5,7 +5,6 @@ the sweep machinery (chunks, Parquet store, resume), and plain Monte Carlo on re
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import math
 import time
@@ -18,6 +17,7 @@ from ..io import write_bytes_atomic
 from ..sweep import ImportanceSampling, SweepSpec, load_spec, run_sweep, standard_normal_draws
 from ..sweep.report import load
 from ..tuning import GradConfig, Objective
+from ..version import source_fingerprint
 from ._form import FormSettings, distinct_points, form
 from ._margin import exact_margins, failure_indicator, margin_and_gradient
 from ._space import standard_space
@@ -349,22 +349,14 @@ _FINGERPRINTED = ("model", "solve", "sweep", "tuning", "reliability")
 
 def code_fingerprint() -> str:
     """A hash of the code behind a FORM stage: the sources of the layers it runs and the
-    versions of JAX and diffrax.  `analyze` reuses out/form.json only under the same one,
-    so a changed margin, model or FORM (an upgrade, a local edit) is recomputed.
+    versions of JAX and diffrax (`version.source_fingerprint`).  `analyze` reuses
+    out/form.json only under the same one, so a changed margin, model or FORM (an
+    upgrade, a local edit) is recomputed.
 
     Returns:
         A hex digest (16 characters).
     """
-    import diffrax
-    import jax
-
-    h = hashlib.sha256(f"jax {jax.__version__} diffrax {diffrax.__version__}".encode())
-    root = Path(__file__).resolve().parents[1]
-    for sub in _FINGERPRINTED:
-        for f in sorted((root / sub).rglob("*.py")):
-            h.update(f.relative_to(root).as_posix().encode())
-            h.update(f.read_bytes())
-    return h.hexdigest()[:16]
+    return source_fingerprint(_FINGERPRINTED, ("jax", "diffrax"))[:16]
 
 
 def analyze(

@@ -25,7 +25,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import hashlib
-import importlib.metadata
 import inspect
 import io
 import os
@@ -39,6 +38,7 @@ import equinox as eqx
 import jax
 
 from ..io import write_bytes_atomic
+from ..version import source_fingerprint
 
 EXPORTS_ENV = "TETHER_JAX_EXPORTS"
 OFF_VALUES = ("off", "0", "false", "no", "none")
@@ -89,18 +89,7 @@ def exports_folder() -> Path | None:
 @functools.cache
 def _code_digest() -> str:
     """A hash of everything a trace depends on besides the call signature."""
-    h = hashlib.sha256(f"format {FORMAT}".encode())
-    for name in _TRACED_PACKAGES:
-        try:
-            version = importlib.metadata.version(name)
-        except importlib.metadata.PackageNotFoundError:
-            version = "absent"
-        h.update(f"{name} {version};".encode())
-    root = Path(__file__).resolve().parents[1]
-    for f in sorted(root.rglob("*.py")):
-        h.update(f.relative_to(root).as_posix().encode())
-        h.update(f.read_bytes())
-    return h.hexdigest()
+    return source_fingerprint(None, _TRACED_PACKAGES)
 
 
 def _source_digest(fn: Callable) -> str | None:
@@ -316,7 +305,7 @@ def _prepare(fn: Callable, name: str, signature, folder: Path):
         return None
     try:
         key = _canonical_bytes(
-            (name, getattr(fn, "__module__", None), source, signature, _settings())
+            (FORMAT, name, getattr(fn, "__module__", None), source, signature, _settings())
         )
     except Exception:  # a static value that cannot be pickled (e.g. a local function)
         return None
