@@ -194,3 +194,22 @@ def test_the_source_fingerprint_follows_the_code_and_the_versions():
             ("model", "solve", "sweep", "tuning", "reliability"), ("jax", "diffrax")
         )[:16]
     )
+
+
+def test_a_failed_export_warns_and_runs_the_traced_program(folder, monkeypatch):
+    """Any other failure of the export (here a NotImplementedError not about host
+    callbacks) is a warning and the traced program, never an error of the call."""
+
+    def refuse(fn, signature):
+        raise NotImplementedError("something jax.export cannot do yet")
+
+    monkeypatch.setattr(_exported, "_export", refuse)
+
+    def program(x):
+        return x + 1.0
+
+    f = exported_jit(program)
+    with pytest.warns(UserWarning, match="could not be exported"):
+        y = f(jnp.zeros(2))
+    np.testing.assert_array_equal(np.asarray(y), [1.0, 1.0])
+    assert list(f.exported_programs.values()) == [False]

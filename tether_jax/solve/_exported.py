@@ -2,7 +2,7 @@
 
 JAX's persistent compilation cache keys a program on its lowered form, so a warm process
 still traces the Python code and lowers it to StableHLO before the cache lookup (about
-1.9 s of a warm `tether-jax simulate fig4`: docs/performance.md, "Startup").
+1.9 s of a warm `tether-jax simulate fig4`: docs/performance.md, "Exported programs").
 `exported_jit(fn)` is `eqx.filter_jit(fn)` that also keeps the lowered program itself
 (`jax.export`, pickled) in the folder `exported/` of the compilation cache, under a key
 computed *without* tracing: the function's name, the structure and static values of its
@@ -145,9 +145,7 @@ def _load(path: Path):
     try:
         with open(path, "rb") as f:
             body = pickle.load(f)
-    except FileNotFoundError:
-        return None
-    except Exception:  # a corrupt or incompatible file: export it again
+    except Exception:  # none yet, or a corrupt or incompatible file: export it again
         return None
     if not (isinstance(body, dict) and body.get("format") == FORMAT):
         return None
@@ -315,13 +313,11 @@ def _prepare(fn: Callable, name: str, signature, folder: Path):
     if loaded is None:
         try:
             loaded = _export(fn, signature)
-        except NotImplementedError as e:
-            if "host_callbacks" not in str(e):
-                raise
-            # a program with host callbacks (equinox's checks under EQX_ON_ERROR=raise):
-            # jax.export refuses them, as the persistent cache does; traced every time
-            return None
         except Exception as e:
+            if isinstance(e, NotImplementedError) and "host_callbacks" in str(e):
+                # equinox's checks under EQX_ON_ERROR=raise: jax.export refuses them, as
+                # the persistent cache does; traced every time, as the user chose
+                return None
             warnings.warn(
                 f"tether_jax: {name} could not be exported ({type(e).__name__}: {e}); it "
                 f"is traced in every process instead",
