@@ -196,11 +196,105 @@ def test_form_finds_both_design_points_of_a_parabolic_limit_state():
     assert len(groups) == 2 and sorted(len(g) for g in groups) == [2, 2]
 
 
+def test_form_on_a_smooth_margin_lands_on_the_exact_limit_state():
+    """With an exact margin (the hard minimum, not differentiable) FORM works on the smooth
+    margin shifted onto the exact one, and renews the shift wherever it converges.  Two
+    hand cases: a linear exact margin whose smooth stand-in sits below it by an offset
+    that grows along the failure direction (0.1 + 0.01 t^2, t = a.u/|a|: the gradients
+    stay parallel, so u* = beta a/|a| exactly), and the parabola above with a constant
+    offset (its two design points, (2, +-2), unchanged).  The converged exact margin is
+    within tol_g of zero, and the offset renewals are counted."""
+    a = jnp.array([1.0, -2.0, 0.5, 3.0])
+    beta = 2.5
+
+    def lin_exact(u):
+        return beta - jnp.dot(a, u) / jnp.linalg.norm(a)
+
+    def lin_soft(u):
+        t = jnp.dot(a, u) / jnp.linalg.norm(a)
+        return lin_exact(u) - 0.1 - 0.01 * t**2
+
+    ev = jax.jit(jax.vmap(lin_exact))
+    s = rel.FormSettings(max_iterations=40, tol_g=1e-9, tol_direction=1e-12, max_renewals=20)
+    pts = rel.form(
+        _batched(lin_soft),
+        np.array([[0.0, 0, 0, 0], [1.0, 1, -1, 0.5]]),
+        s,
+        exact=lambda u: np.asarray(ev(jnp.asarray(u))),
+    )
+    for p in pts:
+        assert p.converged and p.on_exact and not p.stop and abs(p.g_exact) <= 1e-9
+        np.testing.assert_allclose(p.u, beta * np.asarray(a) / np.linalg.norm(a), atol=1e-8)
+        # offset exact - soft at u*: 0.1 + 0.01 beta^2
+        assert p.offset == pytest.approx(0.1 + 0.01 * beta**2, abs=1e-8)
+        assert p.exact_evaluations >= 2 and p.history[0]["g_exact"] == pytest.approx(
+            float(lin_exact(jnp.asarray(p.start))), abs=1e-12
+        )
+
+    def par_exact(u):
+        return 3.0 - u[0] - 0.25 * u[1] ** 2
+
+    ev2 = jax.jit(jax.vmap(par_exact))
+    pts = rel.form(
+        _batched(lambda u: par_exact(u) - 0.05),
+        np.array([[0.0, 0.3], [0.0, -0.3]]),
+        rel.FormSettings(max_iterations=100, tol_g=1e-10, tol_direction=1e-12),
+        exact=lambda u: np.asarray(ev2(jnp.asarray(u))),
+    )
+    for p in pts:
+        assert p.converged and p.on_exact and p.renewals == 0 and abs(p.g_exact) <= 1e-10
+        assert p.beta == pytest.approx(2 * math.sqrt(2), abs=1e-6)
+        np.testing.assert_allclose(np.abs(p.u), [2.0, 2.0], atol=1e-5)
+    assert np.sign(pts[0].u[1]) != np.sign(pts[1].u[1])
+
+
+def test_form_on_a_rough_exact_margin_stops_renewing_and_reports_the_exact_value():
+    """A rough exact margin (beta - t + 0.05 sin(50 t), t = a.u/|a|: its limit state
+    anywhere within 0.05 of t = beta) beside a smooth stand-in 0.1 below the straight
+    line: the offset is renewed max_renewals = 2 times, then the start converges on the
+    shifted smooth margin; u* lies along a, within the roughness band, and g_exact is
+    the exact margin at u* itself."""
+    a = jnp.array([2.0, 1.0, -1.0])
+    beta = 1.5
+
+    def t_of(u):
+        return jnp.dot(a, u) / jnp.linalg.norm(a)
+
+    ev = jax.jit(jax.vmap(lambda u: beta - t_of(u) + 0.05 * jnp.sin(50.0 * t_of(u))))
+    (p,) = rel.form(
+        _batched(lambda u: beta - t_of(u) - 0.1),
+        np.array([[0.2, -0.1, 0.3]]),
+        rel.FormSettings(max_iterations=40, max_renewals=2),
+        exact=lambda u: np.asarray(ev(jnp.asarray(u))),
+    )
+    assert p.converged and not p.stop
+    assert p.on_exact or p.renewals == 2
+    assert abs(p.beta - beta) <= 0.05 + 1e-3
+    np.testing.assert_allclose(p.u / p.beta, np.asarray(a) / np.linalg.norm(a), atol=1e-3)
+    assert p.g_exact == pytest.approx(float(ev(jnp.asarray(p.u[None]))[0]), abs=1e-12)
+    feet = [h for h in p.history[1:] if "g_exact" in h]
+    assert len(feet) == p.renewals + 1 == p.exact_evaluations - 1
+
+
+def test_form_stops_where_a_margin_levels_off_above_zero():
+    """g = 0.2 + exp(-u1) never reaches zero: HL-RF walks outwards; the start stops when its
+    accepted point leaves |u| <= max_radius while safe (stop "radius"), unconverged."""
+    fn = _batched(lambda u: 0.2 + jnp.exp(-u[0]) + 0.0 * u[1])
+    (p,) = rel.form(fn, np.zeros((1, 2)), rel.FormSettings(max_iterations=30, max_radius=2.0))
+    assert not p.converged and p.stop == "radius" and p.beta > 2.0 and p.g > 0.2
+    (q,) = rel.form(fn, np.zeros((1, 2)), rel.FormSettings(max_iterations=2))
+    assert not q.converged and q.stop == "iterations" and q.iterations == 2
+
+
 def test_form_settings_are_validated():
     with pytest.raises(ValueError, match="max_iterations"):
         rel.FormSettings(max_iterations=0)
     with pytest.raises(ValueError, match="tol_g"):
         rel.FormSettings(tol_g=-1.0)
+    with pytest.raises(ValueError, match="max_renewals"):
+        rel.FormSettings(max_renewals=-1)
+    with pytest.raises(ValueError, match="max_radius"):
+        rel.FormSettings(max_radius=0.0)
     with pytest.raises(ValueError, match="not finite at start"):
         rel.form(lambda u: (np.full(len(u), np.nan), np.zeros_like(u)), np.zeros((1, 2)))
 
@@ -516,6 +610,7 @@ def test_reliability_cli_refuses_bad_input_in_one_line(tmp_path):
         (["reliability", str(grid), "--out", str(tmp_path / "o")], "is a grid"),
         (["reliability", FIG4, "--values", str(bad), "--out", str(tmp_path / "o")], "--values"),
         (["reliability", FIG4, "--starts", "0"], "must be"),
+        (["reliability", FIG4, "--form-tol", "0"], "--form-tol"),
         (["reliability", FIG4, "--subset", "10", "--subset-p0", "0.7"], "p0 must be"),
     ]
     for args, needle in cases:

@@ -34,6 +34,12 @@ from ._args import (
 )
 from ._sweep import spec_chunk
 
+# FORM's tolerance on the margin [N]: 2.5 % of the 0.2 N floor, and a twentieth of how much
+# the exact margin varies between neighbouring inputs near the limit state (about +-0.1 N,
+# docs/reliability.md); a tighter one only makes the iteration creep (1e-3 N stalled
+# three of four starts of the 0.77 N-floor analysis in 16 iterations at |g| ~ 2e-3 N)
+FORM_TOL_N = 5e-3
+
 
 def cmd_reliability(args) -> int:
     """Run (or resume) one analysis and print its probabilities.
@@ -54,7 +60,7 @@ def cmd_reliability(args) -> int:
         starts=args.starts,
         start_radius=args.radius,
         seed=args.seed,
-        form=FormSettings(max_iterations=args.iterations),
+        form=FormSettings(max_iterations=args.iterations, tol_g=args.form_tol),
         samples=args.samples,
         monte_carlo=args.monte_carlo,
         chunk=args.chunk,
@@ -77,8 +83,15 @@ def cmd_reliability(args) -> int:
     lines = [f"reliability {label}: results in {out / 'result.json'}"]
     for d in r["form"]["design_points"]:
         be = d["beta_exact"]
+        state = (
+            "not converged"
+            if not d["converged"]
+            else "on the exact limit state"
+            if d.get("on_exact", True)
+            else f"on the smooth limit state, exact margin there {d['g_exact_N']:+.3f} N"
+        )
         lines.append(
-            f"  design point (starts {d['starts']}, converged {d['converged']}): beta "
+            f"  design point (starts {d['starts']}, {state}): beta "
             f"{d['beta']:.3f} (exact margin: {'n/a' if be is None else f'{be:.3f}'}), "
             f"P_FORM {d['p_form']:.3g}"
         )
@@ -139,7 +152,18 @@ def add_commands(subparsers) -> None:
     p.add_argument("--starts", type=positive_int, default=4, help="FORM starts")
     p.add_argument("--radius", type=positive_float, default=2.0, help="|u| of random starts")
     p.add_argument("--seed", type=nonneg_int, default=0, help="seed of the start directions")
-    p.add_argument("--iterations", type=positive_int, default=12, help="FORM iterations")
+    p.add_argument(
+        "--iterations",
+        type=positive_int,
+        default=12,
+        help="FORM iterations: smooth-margin gradients per start, at most",
+    )
+    p.add_argument(
+        "--form-tol",
+        type=positive_float,
+        default=FORM_TOL_N,
+        help=f"FORM converges where |g| <= this [N] (default {FORM_TOL_N})",
+    )
     p.add_argument("--samples", type=nonneg_int, default=1000, help="importance samples")
     p.add_argument(
         "--monte-carlo",

@@ -161,8 +161,9 @@ def _signed(beta: float, g0: float) -> float:
 
 
 def run_form(spec: SweepSpec, settings: ReliabilitySettings, *, progress: bool = True) -> dict:
-    """FORM from several starts (exact margins, soft-margin gradients:
-    `margin_and_gradient`), and the exact margin along each design point's ray.
+    """FORM from several starts (the smooth margin's values and gradients,
+    `margin_and_gradient`, shifted onto the exact margin of `exact_margins` wherever
+    it converges: `form`'s `exact`), and the exact margin along each design point's ray.
 
     Args:
         spec: the sweep spec (its gains and other fixed values in `set`).
@@ -175,11 +176,14 @@ def run_form(spec: SweepSpec, settings: ReliabilitySettings, *, progress: bool =
         point in SI, the exact margin along the ray and its root).
     """
     space = standard_space(spec)
-    # the FORM points and the rays share one compiled forward program
+    floor = float(settings.objective.tension_floor)
+    # the exact margins of FORM and the rays share one compiled forward program
     rows = max(settings.starts, len(RAY_FACTORS), len(SEARCH_RADII))
-    fn = margin_and_gradient(
-        space, settings.objective, settings.config, grad_rows=settings.starts, exact_rows=rows
-    )
+    fn = margin_and_gradient(space, settings.objective, settings.config, grad_rows=settings.starts)
+
+    def exact(u):
+        return exact_margins(space, u, floor, rows=rows)["margin"]
+
     starts = start_points(space.dim, settings)
     t0 = time.perf_counter()
 
@@ -193,29 +197,27 @@ def run_form(spec: SweepSpec, settings: ReliabilitySettings, *, progress: bool =
                 flush=True,
             )
 
-    soft_at_starts = []
-
-    def report_and_keep(it, pts):
-        if it == 1:
-            soft_at_starts.extend(fn.last_soft.tolist())
-        report(it, pts)
-
-    pts = form(fn, starts, settings.form, callback=report_and_keep)
+    pts = form(fn, starts, settings.form, exact=exact, callback=report)
     form_seconds = time.perf_counter() - t0
-    g0 = pts[0].history[0]["g"]
+    g0 = pts[0].history[0]["g_exact"]
     groups = distinct_points(pts, g_scale=g0)
     designs = []
     for grp in groups:
         p = pts[grp[0]]
         beta = _signed(p.beta, g0)
-        ray = _ray(space, p, float(settings.objective.tension_floor), rows)
+        ray = _ray(space, p, floor, rows)
         exact_beta = None if ray["r_root"] is None else _signed(ray["r_root"], g0)
         designs.append(
             {
                 "starts": grp,
                 "converged": bool(p.converged),
+                "on_exact": bool(p.on_exact),
+                "renewals": p.renewals,
+                "stop": p.stop,
                 "u": p.u.tolist(),
                 "g_N": p.g,
+                "g_exact_N": p.g_exact,
+                "offset_N": p.offset,
                 "beta": beta,
                 "p_form": std_normal_sf(beta),
                 "alpha": dict(zip(space.names, p.alpha.tolist(), strict=True)),
@@ -229,7 +231,7 @@ def run_form(spec: SweepSpec, settings: ReliabilitySettings, *, progress: bool =
         "fields": list(space.names),
         "median_SI": space.as_dict(np.asarray(space.values(np.zeros(space.dim)))),
         "g_median_N": g0,
-        "g_soft_at_starts_N": [float(v) for v in soft_at_starts],
+        "g_soft_at_starts_N": [p.history[0]["g_exact"] - p.history[0]["offset"] for p in pts],
         "starts": [
             {
                 "start": p.start.tolist(),
@@ -237,7 +239,11 @@ def run_form(spec: SweepSpec, settings: ReliabilitySettings, *, progress: bool =
                 "g_N": p.g,
                 "beta": p.beta,
                 "converged": bool(p.converged),
+                "on_exact": bool(p.on_exact),
+                "renewals": p.renewals,
+                "stop": p.stop,
                 "iterations": p.iterations,
+                "exact_evaluations": p.exact_evaluations,
                 "history": p.history,
             }
             for p in pts
@@ -246,7 +252,7 @@ def run_form(spec: SweepSpec, settings: ReliabilitySettings, *, progress: bool =
         "several_failure_regions": sum(d["converged"] for d in designs) > 1,
         "gradient_evaluations": sum(p.iterations for p in pts),
         # forward runs: the exact margin at every point FORM evaluated, and along the rays
-        "forward_runs": sum(p.iterations for p in pts) + rows * len(designs),
+        "forward_runs": sum(p.exact_evaluations for p in pts) + rows * len(designs),
         "form_seconds": round(form_seconds, 1),
     }
 

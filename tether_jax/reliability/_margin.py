@@ -51,35 +51,26 @@ def margin_and_gradient(
     objective: Objective,
     config: GradConfig,
     *,
-    exact: bool = True,
     grad_rows: int | None = None,
-    exact_rows: int | None = None,
 ):
-    """A batched u -> (g, grad g) for `form`.
+    """A batched u -> (g, grad g) of the smooth margin (`soft_margin`), for `form`.
 
-    The gradient is always the smooth margin's (`soft_margin`, reverse mode through the
-    differentiable solve).  The value is, with `exact`, the exact margin of the forward
-    simulation (`exact_margins`) at the same points: HL-RF then converges to the design
-    point of the hard limit state (min tension = floor), the one the probabilities
-    count, with the soft margin only giving the direction (the soft minimum lies a few
-    tau below the hard one, by an amount that varies slowly with u); without `exact`,
-    the soft margin's own value.
+    Values and gradients of the one smooth function (reverse mode through the
+    differentiable solve).  `form` pairs it with `exact_margins` (its `exact`
+    argument) to land on the hard limit state the probabilities count.
 
     Args:
         space: the `StandardSpace`.
         objective: the `Objective` (floor and scales).
         config: the `GradConfig`.
-        exact: take g from the forward simulation (one forward batch per call).
-        grad_rows: pad every gradient batch to this many rows (one compiled program
-            while FORM's starts stop one by one; default: the rows given).
-        exact_rows: the `rows` of those forward batches.
+        grad_rows: pad every batch to this many rows (one compiled program while FORM's
+            starts stop one by one; default: the rows given).
 
     Returns:
         A function (k, dim) -> ((k,) g [N], (k, dim) dg/du [N]) returning NumPy arrays
         (a point whose solve failed gets NaN).  The rows are split over the local JAX
         devices (at least 2 rows each), each part run from its own thread, as
-        `sweep.batch_runner` does.  `fn.last_soft` holds the soft margins of the last
-        call.
+        `sweep.batch_runner` does.
     """
 
     def one(u, base):
@@ -110,14 +101,7 @@ def margin_and_gradient(
         n = u.shape[0]
         pad = max(n, grad_rows or 0) - n  # a fixed batch: no recompilation as starts stop
         g, grad = soft(np.concatenate([u, np.repeat(u[-1:], pad, axis=0)]))
-        g, grad = g[:n], grad[:n]
-        fn.last_soft = g
-        if exact:
-            g = exact_margins(space, u, float(objective.tension_floor), rows=exact_rows)
-            g = g["margin"]
-        return g, grad
-
-    fn.last_soft = None
+        return g[:n], grad[:n]
 
     return fn
 
