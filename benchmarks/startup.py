@@ -1,6 +1,6 @@
 """Time to first result, cold and warm: what JAX's persistent compilation cache saves.
 
-    python benchmarks/startup.py [--repeat 2] [--no-notebook] [--quick]
+    python benchmarks/startup.py [--repeat 2] [--no-notebook] [--quick] [--only CASE ...]
 
 Each case runs as a new process (a user's command line), first with an empty cache
 folder (cold: every program compiled), then again with the folder the first run filled
@@ -72,6 +72,11 @@ def cases(args) -> dict[str, tuple[list[str], dict]]:
     if args.quick:
         keep = ("import tether_jax", "simulate fig4", "simulate fig4, exported programs off")
         out = {k: v for k, v in out.items() if k in keep}
+    if args.only:
+        unknown = set(args.only) - set(out)
+        if unknown:
+            raise SystemExit(f"unknown case(s) {sorted(unknown)}; cases: {sorted(out)}")
+        out = {k: v for k, v in out.items() if k in args.only}
     return out
 
 
@@ -100,6 +105,12 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=2, help="warm runs per case (median)")
     ap.add_argument("--no-notebook", action="store_true")
     ap.add_argument("--quick", action="store_true", help="imports and simulate fig4 only")
+    ap.add_argument(
+        "--only",
+        action="append",
+        metavar="CASE",
+        help="run this case (repeatable; e.g. 'notebook 01'); the results file is not written",
+    )
     args = ap.parse_args(argv)
     info = machine_info(jax_info=False)
     rows = []
@@ -150,8 +161,10 @@ def main(argv=None) -> int:
             )
         },
     }
-    if not args.quick:
+    if not (args.quick or args.only):
         print(f"wrote {write_result('startup', result)}")
+    else:  # a part of the table: kept beside the full one, not over it
+        print(f"wrote {write_result('startup-partial', result)}")
     return 0
 
 
