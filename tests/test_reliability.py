@@ -620,6 +620,69 @@ def test_reliability_cli_refuses_bad_input_in_one_line(tmp_path):
         assert "Traceback" not in r.stderr
 
 
+def test_reliability_cli_summary_gives_no_p_form_for_an_unconverged_end_point():
+    """The printed summary: a converged design point with beta, its exact-margin root
+    and P_FORM; on the smooth limit state with the exact margin there; an end point that
+    did not converge with why it stopped and its margin, but no P_FORM (its |u| is not a
+    reliability index), and for a failed line search the hint of a tighter gradient
+    solve; the estimates and a subset-simulation upper bound as such."""
+    from tether_jax.cli._reliability import summary_lines
+
+    def d(converged, on_exact, beta, be, stop="", g=0.0, ge=None):
+        return {
+            "starts": [0],
+            "converged": converged,
+            "on_exact": on_exact,
+            "beta": beta,
+            "beta_exact": be,
+            "p_form": float(stats.norm.sf(beta)),
+            "stop": stop,
+            "g_N": g,
+            "g_exact_N": ge,
+        }
+
+    est = {"p": 0.0132, "low": 0.0108, "high": 0.0156, "failures": 154, "samples": 500}
+    r = {
+        "form": {
+            "design_points": [
+                d(True, True, 1.868, 1.862),
+                d(True, False, 0.079, 0.092, ge=0.140),
+                d(False, False, 0.145, None, stop="line search", g=0.5056, ge=None),
+            ]
+        },
+        "importance": {"estimate": est},
+        "monte_carlo": {"skipped": "not asked"},
+        "subset": {
+            "bound": True,
+            "p": 2.56e-6,
+            "low": 0.0,
+            "high": 3.25e-5,
+            "levels": [0] * 8,
+            "evaluations": 1480,
+        },
+    }
+    lines = summary_lines({**r, "settings": {"grad_rtol": 1e-5}}, "x", "out/x/result.json")
+    assert lines[0] == "reliability x: results in out/x/result.json"
+    assert lines[1] == (
+        "  design point (starts [0], on the exact limit state): beta 1.868 "
+        "(exact-margin root on its ray: 1.862), P_FORM 0.0309"
+    )
+    assert "on the smooth limit state, exact margin there +0.140 N" in lines[2]
+    assert lines[3] == (
+        "  FORM end point (starts [0], not converged, stopped: line search): |u| = 0.145, "
+        "g = +0.506 N (exact-margin root on its ray: none)"
+    )
+    assert "P_FORM" not in lines[3]
+    assert "--rtol 1e-7 --atol 1e-9" in lines[4]  # the hint of a failed line search
+    assert lines[5] == "  importance: P = 0.0132 [0.0108, 0.0156] (154 failures in 500 samples)"
+    assert lines[6] == "  monte carlo: skipped: not asked"
+    assert lines[7].startswith(
+        "  subset simulation: upper estimate, no failure reached: P <= 2.56e-06"
+    )
+    tight = summary_lines({**r, "settings": {"grad_rtol": 1e-7}}, "x", "p")
+    assert "--rtol 1e-7" not in tight[4] and "needs no gradient" in tight[4]
+
+
 def test_read_values_takes_a_flat_table_or_a_tuning_output(tmp_path):
     from tether_jax.cli._args import CLIError, read_values
 

@@ -41,6 +41,74 @@ from ._sweep import spec_chunk
 FORM_TOL_N = 5e-3
 
 
+def summary_lines(r: dict, label: str, path) -> list[str]:
+    """The lines `tether-jax reliability` prints of one analysis's result: each design
+    point (beta, the exact-margin root on its ray, P_FORM), or, for a start that did not
+    converge, its end point with why it stopped and no P_FORM (its |u| is not a
+    reliability index); then each estimate with its 95 % interval.
+
+    Args:
+        r: `analyze`'s result dict.
+        label: the analysis's name.
+        path: where the result was written.
+
+    Returns:
+        The lines, without newlines.
+    """
+    lines = [f"reliability {label}: results in {path}"]
+    for d in r["form"]["design_points"]:
+        be = d["beta_exact"]
+        root = f"exact-margin root on its ray: {'none' if be is None else f'{be:.3f}'}"
+        if not d["converged"]:  # an end point, not a design point: no P_FORM
+            g = d["g_exact_N"] if d.get("g_exact_N") is not None else d["g_N"]
+            why = f", stopped: {d['stop']}" if d.get("stop") else ""
+            lines.append(
+                f"  FORM end point (starts {d['starts']}, not converged{why}): "
+                f"|u| = {d['beta']:.3f}, g = {g:+.3f} N ({root})"
+            )
+            continue
+        state = (
+            "on the exact limit state"
+            if d.get("on_exact", True)
+            else f"on the smooth limit state, exact margin there {d['g_exact_N']:+.3f} N"
+        )
+        lines.append(
+            f"  design point (starts {d['starts']}, {state}): beta "
+            f"{d['beta']:.3f} ({root}), P_FORM {d['p_form']:.3g}"
+        )
+    if any(d.get("stop") == "line search" for d in r["form"]["design_points"]):
+        loose = r.get("settings", {}).get("grad_rtol", 0.0) > 1e-7
+        lines.append(
+            "  (a failed line search: the margin's values did not follow its gradient "
+            "along the step; "
+            + (
+                "on a long retrieval the gradient solve's own error can do that: try "
+                "--rtol 1e-7 --atol 1e-9"
+                if loose
+                else "at this tight gradient solve the margin itself bends away from its "
+                "linearization: subset simulation, which needs no gradient, answers there"
+            )
+            + "; see docs/reliability.md)"
+        )
+    for k in ("importance", "monte_carlo"):
+        if k in r and "skipped" in r[k]:
+            lines.append(f"  {k.replace('_', ' ')}: skipped: {r[k]['skipped']}")
+        elif k in r:
+            e = r[k]["estimate"]
+            lines.append(
+                f"  {k.replace('_', ' ')}: P = {e['p']:.3g} [{e['low']:.3g}, {e['high']:.3g}] "
+                f"({e['failures']} failures in {e['samples']} samples)"
+            )
+    if "subset" in r:
+        e = r["subset"]
+        what = "upper estimate, no failure reached: P <=" if e["bound"] else "P ="
+        lines.append(
+            f"  subset simulation: {what} {e['p']:.3g} [{e['low']:.3g}, {e['high']:.3g}] "
+            f"({len(e['levels'])} levels, {e['evaluations']} retrievals)"
+        )
+    return lines
+
+
 def cmd_reliability(args) -> int:
     """Run (or resume) one analysis and print its probabilities.
 
@@ -80,38 +148,7 @@ def cmd_reliability(args) -> int:
     r = analyze(
         args.spec, out, values=values, settings=settings, label=label, progress=args.progress
     )
-    lines = [f"reliability {label}: results in {out / 'result.json'}"]
-    for d in r["form"]["design_points"]:
-        be = d["beta_exact"]
-        state = (
-            "not converged"
-            if not d["converged"]
-            else "on the exact limit state"
-            if d.get("on_exact", True)
-            else f"on the smooth limit state, exact margin there {d['g_exact_N']:+.3f} N"
-        )
-        lines.append(
-            f"  design point (starts {d['starts']}, {state}): beta "
-            f"{d['beta']:.3f} (exact margin: {'n/a' if be is None else f'{be:.3f}'}), "
-            f"P_FORM {d['p_form']:.3g}"
-        )
-    for k in ("importance", "monte_carlo"):
-        if k in r and "skipped" in r[k]:
-            lines.append(f"  {k.replace('_', ' ')}: skipped: {r[k]['skipped']}")
-        elif k in r:
-            e = r[k]["estimate"]
-            lines.append(
-                f"  {k.replace('_', ' ')}: P = {e['p']:.3g} [{e['low']:.3g}, {e['high']:.3g}] "
-                f"({e['failures']} failures in {e['samples']} samples)"
-            )
-    if "subset" in r:
-        e = r["subset"]
-        what = "upper estimate, no failure reached: P <=" if e["bound"] else "P ="
-        lines.append(
-            f"  subset simulation: {what} {e['p']:.3g} [{e['low']:.3g}, {e['high']:.3g}] "
-            f"({len(e['levels'])} levels, {e['evaluations']} retrievals)"
-        )
-    print("\n".join(lines), file=sys.stdout)
+    print("\n".join(summary_lines(r, label, out / "result.json")), file=sys.stdout)
     return 0
 
 
