@@ -89,10 +89,17 @@ def plot_search(result: dict, path: Path) -> Path:
     a, b = fig.subplots(1, 2)
     for i, s in enumerate(result["form"]["starts"]):
         h = s["history"]
-        a.plot([p["g"] for p in h], "o-", ms=3, label=f"start {i}")
+        (line,) = a.plot([p["g"] for p in h], "o-", ms=3, label=f"start {i}")
         b.plot([p["beta"] for p in h], "o-", ms=3)
+        ex = [(k, p["g_exact"]) for k, p in enumerate(h) if p.get("g_exact") is not None]
+        if ex:  # where the exact margin was taken (and the offset renewed)
+            a.plot(*zip(*ex, strict=True), "s", ms=7, mfc="none", color=line.get_color())
     a.axhline(0.0, color="k", lw=0.8)
-    a.set(xlabel="accepted FORM point", ylabel="exact margin g [N]", title="margin")
+    a.set(
+        xlabel="accepted FORM point",
+        ylabel="g [N] (smooth + offset; squares: exact)",
+        title="margin",
+    )
     b.set(xlabel="accepted FORM point", ylabel="|u|", title="distance from the median")
     a.legend(fontsize=7)
     fig.suptitle(result["label"], fontsize=10)
@@ -208,10 +215,18 @@ def _row(s: dict) -> list[str]:
     skipped = s.get("importance", {}).get("skipped")
     if not d:
         beta_cell, p_form = "n/a", None
-    elif d["converged"]:
+    elif d["converged"] and d.get("on_exact", True):
         beta_cell, p_form = _fmt(d["beta"], ".3f"), d["p_form"]
+    elif d["converged"]:  # on the smooth margin with a frozen offset: say how far off
+        beta_cell = (
+            f"{_fmt(d['beta'], '.3f')} (smooth limit state; exact g there "
+            f"{_fmt(d['g_exact_N'], '+.3f')} N)"
+        )
+        p_form = d["p_form"]
     else:  # an end point off the limit state: its |u| is not a reliability index
-        beta_cell = f"{_fmt(d['beta'], '.3f')} (not converged, g = {_fmt(d['g_N'], '+.3f')} N)"
+        g = d["g_exact_N"] if d.get("g_exact_N") is not None else d["g_N"]
+        why = f", stopped: {d['stop']}" if d.get("stop") else ""
+        beta_cell = f"{_fmt(d['beta'], '.3f')} (not converged, g = {_fmt(g, '+.3f')} N{why})"
         p_form = None
 
     def p(e, kind="monte_carlo"):
@@ -347,8 +362,27 @@ def _agreement_subset(sub: dict, other: dict, name: str) -> str:
     )
 
 
+def _starts_line(starts: list[dict]) -> str:
+    """Where each FORM start ended: |u|, on which limit state, the exact margin there."""
+
+    def one(i, st):
+        g = st["history"][-1].get("g_exact") if st["history"] else None
+        where = (
+            "on the exact limit state"
+            if st["on_exact"]
+            else f"on the smooth one after {st['renewals']} renewals"
+            if st["converged"]
+            else f"not converged ({st['stop']})"
+        )
+        ex = f", exact g there {_fmt(g, '+.3f')} N" if g is not None else ""
+        return f"start {i}: |u| = {st['beta']:.3f}, {where}{ex}"
+
+    return "FORM starts: " + "; ".join(one(i, st) for i, st in enumerate(starts)) + ".\n\n"
+
+
 def _forward_runs(f: dict) -> int:
-    """FORM's forward runs: one per gradient evaluation (the exact margin) and the rays."""
+    """FORM's forward runs: the exact margin at the starts and wherever a start converged
+    (one per gradient evaluation in the summaries of the earlier scheme), and the rays."""
     if "forward_runs" in f:
         return f["forward_runs"]
     return f["gradient_evaluations"] + sum(len(d["ray"]["radii"]) for d in f["design_points"])
@@ -391,15 +425,16 @@ interrupted, and a finished FORM stage is reused):
 S2=examples/sweeps/fig2-dispersions-qs.toml; S4=examples/sweeps/fig4-dispersions.toml
 T2=docs/figures/tuning/fig2/summary.json; T4=docs/figures/tuning/fig4/summary.json
 SUB="--subset 200 --subset-p0 0.2 --subset-levels 8"
-tether-jax reliability $S4 --label fig4-paper --iterations 8 --samples 500 --chunk 64 $SUB
-tether-jax reliability $S4 --label fig4-tuned --values $T4 --iterations 8 --samples 500 \\
-    --chunk 64 $SUB
-tether-jax reliability $S2 --label fig2-paper --iterations 8 --samples 500 --monte-carlo 500 \\
+TIGHT="--rtol 1e-7 --atol 1e-9"   # Fig. 4's gradient solve (why: FORM, below)
+tether-jax reliability $S4 --label fig4-paper --iterations 20 --samples 500 --chunk 64 $SUB $TIGHT
+tether-jax reliability $S4 --label fig4-tuned --values $T4 --iterations 20 --samples 500 \\
+    --chunk 64 $SUB $TIGHT
+tether-jax reliability $S2 --label fig2-paper --iterations 20 --samples 500 --monte-carlo 500 \\
     --subset 500 --subset-p0 0.1
-tether-jax reliability $S2 --label fig2-tuned --values $T2 --iterations 8 --samples 500 \\
+tether-jax reliability $S2 --label fig2-tuned --values $T2 --iterations 20 --samples 500 \\
     --subset 500 --subset-p0 0.1
 tether-jax reliability $S2 --label fig2-tuned-floor0.77 --values $T2 --tension-floor 0.77 \\
-    --iterations 8 --samples 500 --monte-carlo 1200 --subset 500 --subset-p0 0.1
+    --iterations 20 --samples 500 --monte-carlo 1200 --subset 500 --subset-p0 0.1
 tether-jax reliability-report out/reliability/*/result.json       # this page
 ```
 
@@ -436,19 +471,47 @@ Nataf step is needed. u = 0 is the median case.
 **FORM.** The design point u* = argmin |u| subject to g(u) = 0 by the improved
 Hasofer-Lind-Rackwitz-Fiessler iteration (Zhang and Der Kiureghian 1997: the HL-RF step
 with a merit-function line search), from the median and random starts at |u| = 2, all
-starts in one batch. Each iteration takes g from forward runs (the exact, hard margin)
-and its gradient from the soft margin by reverse mode through the diffrax solve
-(checkpointed adjoint, the implicit-function derivative of the acceleration solve): the
-iteration converges to the design point of the hard limit state, with the soft margin
-giving the direction only (the first table shows how far the soft margin sits below the
-hard one at the starts). beta = |u*| (negative when the median itself fails),
-P_FORM = Phi(-beta), and the direction cosines alpha = -grad g / |grad g| at u*:
-alpha_i^2 is input i's share of the failure. Starts whose u* point the same way
-(cos >= 0.98) are one design point; several distinct converged points mean several
-failure regions. Then the exact margin is evaluated along a ray from the median: through
-a converged u* (at 0 ... 2 |u*|), or, where FORM did not converge, along its failure
-direction alpha at |u| = 0 ... 8; "beta (exact margin)" is the first root on that ray,
-by linear interpolation, and the importance sampling is centred there.
+starts in one batch. The iteration works on one smooth function: the soft margin (its
+value and its gradient by reverse mode through the diffrax solve, checkpointed adjoint,
+the implicit-function derivative of the acceleration solve) plus an offset that makes it
+equal to the exact, hard margin of a forward run where that was last evaluated. When a
+start converges on it (|g| <= tol_g and 1 - cos(u, grad g) <= 1e-3; tol_g = 5e-3 N,
+`--form-tol`, listed per analysis below), the exact margin is evaluated there; within
+tol_g of zero, the start has converged on the hard limit state (the one the
+probabilities count); otherwise the offset is renewed from it and the iteration goes on,
+at most twice: then the start converges on the smooth margin with its last offset, and
+the exact margin at that u* is reported beside beta ("smooth limit state"). Where the
+exact margin is rough (the hard minimum of a tension that comes close to slack jumps by
+tenths of a newton between neighbouring inputs, as in the paper's Fig. 2), more renewals
+only move the point from one side of the limit state to the other (measured on
+fig2-paper without the cap, tol_g = 1e-3 N: 16 iterations, 6 to 11 renewals per start,
+no start converged). An earlier version took g from forward runs at every step with the
+soft margin's gradient: its line search compared two different functions, and it
+converged in none of the five analyses. A start stops unconverged after the iteration
+budget, a failed line search, or when it leaves |u| <= 8 while still safe (a margin that
+levels off above zero). Each analysis below lists how far the soft margin sits from the
+hard one at the starts, and where each start ended. The gradient solve runs at rtol 1e-5,
+atol 1e-7 for Fig. 2 (the default) and at 1e-7, 1e-9 for Fig. 4 (`$TIGHT`): on the longer
+Fig. 4 retrieval the default leaves the smooth margin noisy and its gradient unconfirmed.
+Measured at an end point of fig4-tuned's FORM at the default (`benchmarks/form_line.py`,
+benchmarks/results/form_line_fig4-tuned*.json): the values at u +- 7e-5 along the step
+both lie ~3e-4 N above the one at u, central differences give +0.23, -0.10 and -0.38 N
+per step at h = 1e-4, 1e-3, 4e-3 against -0.50 by reverse mode, and every start stopped
+on the line search after 3 to 8 points; at 1e-7, 1e-9 the differences give -0.470, -0.466,
+-0.467 against -0.463, and the margin there is 0.036 N lower (the default's own error).
+Even so, FORM finds no failure on Fig. 4: with the tuned gains every start ends near the
+median (|u| = 0.19 to 0.85) at g ~ 0.48 N, where the margin along the HL-RF step follows
+its gradient for |du| ~ 0.01 and then turns up (start 1: 0.466, 0.460, 0.455, 0.449,
+0.449, 0.469, 0.643 N at 0, 1/64, ..., 1/4, 1/2 of a step that its linearization says
+ends at g = 0): a local floor of the margin, not a way to failure; with the paper's gains
+the margin levels off at ~1.42 N out to |u| = 5 to 7. beta = |u*| (negative when the
+median itself fails), P_FORM = Phi(-beta), and the direction cosines alpha = -grad g /
+|grad g| at u*: alpha_i^2 is input i's share of the failure. Starts whose u* point the
+same way (cos >= 0.98) are one design point; several distinct converged points mean
+several failure regions. Then the exact margin is evaluated along a ray from the median:
+through a converged u* (at 0 ... 2 |u*|), or, where FORM did not converge, along its
+failure direction alpha at |u| = 0 ... 8; "beta (exact margin)" is the first root on
+that ray, by linear interpolation, and the importance sampling is centred there.
 
 **Importance sampling.** u is drawn from a mixture of unit normals centred at the design
 points (the exact-margin root where found; weights proportional to their P_FORM): a
@@ -521,14 +584,19 @@ def render(summaries: list[dict], report: Path, figures: Path) -> str:
         gains = f"tuned gains ({len(sets)} gain fields set)" if sets else "the paper's gains"
         parts.append(
             f"Scenario {s['scenario']}, options {s['options'] or 'default'}; {gains}; "
-            f"{len(f['fields'])} random inputs; FORM {len(f['starts'])} starts, "
+            f"{len(f['fields'])} random inputs; FORM {len(f['starts'])} starts "
+            f"(tol_g {s['settings']['form']['tol_g']:g} N, at most "
+            f"{s['settings']['form']['max_iterations']} iterations, gradient solve rtol "
+            f"{s['settings']['grad_rtol']:g}, atol {s['settings']['grad_atol']:g}), "
             f"{f['gradient_evaluations']} gradient evaluations in {f['form_seconds']} s; "
             f"{len(f['design_points'])} distinct end point(s), converged: "
             f"{[d['converged'] for d in f['design_points']]}"
             f"{' (several failure regions)' if f['several_failure_regions'] else ''}.\n\n"
         )
+        if f["starts"] and "on_exact" in f["starts"][0]:
+            parts.append(_starts_line(f["starts"]))
         if f.get("g_soft_at_starts_N"):
-            hard = [st["history"][0]["g"] for st in f["starts"]]
+            hard = [st["history"][0].get("g_exact", st["history"][0]["g"]) for st in f["starts"]]
             pairs = ", ".join(
                 f"{_fmt(h, '+.3f')} / {_fmt(g, '+.3f')}"
                 for h, g in zip(hard, f["g_soft_at_starts_N"], strict=True)
