@@ -20,6 +20,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -296,17 +297,37 @@ def test_pure_helpers():
 # ---- a worker killed in the middle of the sweep (last: the restarted worker is cold) ---
 
 KEY = sweep_cluster.KEY_PREFIX
-KILL_DELAY_S = 0.3  # into the chunk's solve, which takes ~1.2-1.5 s on a pinned core here
+# the kill lands this fraction into the chunk's solve, timed on the same worker just before
+# (a fixed delay does not: the solve took 1.2-1.5 s on one machine, 0.19 s on another)
+KILL_AT = 0.3
 
 
-def kill_mid_solve_plugin(first: int, log: Path, marker: Path, delay: float = KILL_DELAY_S):
+def live_worker_pids(client, n: int = 2, timeout: float = 120.0) -> set[int]:
+    """The pids of n workers that answer, once a killed one has been noticed and replaced
+    (`wait_for_workers` alone can count a worker that is dying)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        client.wait_for_workers(n, timeout=timeout)
+        try:
+            pids = set(client.run(os.getpid).values())
+        except OSError:  # distributed's CommClosedError: a worker went away under the call
+            pids = set()
+        if len(pids) == n:
+            return pids
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"{n} live workers not seen in {timeout} s")
+        time.sleep(0.5)
+
+
+def kill_mid_solve_plugin(first: int, log: Path, marker: Path, at: float = KILL_AT):
     """A worker plugin that logs ("key pid event time") each chunk a worker starts executing
     ("start") and the start and end of its solve ("solve", "solved"), and SIGKILLs its own
-    worker process `delay` s after the solve of the chunk starting at `first` started,
-    the first time that chunk runs.  It wraps `sweep._execute.batch_runner` on the
-    worker, so the solve is the chunk's real, compiled one; a worker that has not run a
-    chunk yet first runs the solve once to compile it ("compile"), so that the kill lands
-    in the integration, not in the compilation.  (A local class: pickled by value.)"""
+    worker process a fraction `at` into the solve of the chunk starting at `first`, the
+    first time that chunk runs.  It wraps `sweep._execute.batch_runner` on the worker, so
+    the solve is the chunk's real, compiled one; a worker that has not run a chunk yet
+    first runs the solve once to compile it ("compile"), then once more to time it
+    ("timed"), so that the kill lands in the integration, not in the compilation, and
+    not after it on a fast machine.  (A local class: pickled by value.)"""
     from distributed import WorkerPlugin
 
     prefix = sweep_cluster.chunk_key(first, "")
@@ -337,6 +358,10 @@ def kill_mid_solve_plugin(first: int, log: Path, marker: Path, delay: float = KI
                     if not warm:
                         self.log("compile")
                         run(*inputs)
+                    self.log("timed")
+                    t = time.perf_counter()
+                    jax.block_until_ready(run(*inputs))
+                    delay = at * (time.perf_counter() - t)
                     threading.Timer(delay, os.kill, (os.getpid(), signal.SIGKILL)).start()
                 self.log("solve")
                 out = run(*inputs)
@@ -358,14 +383,13 @@ def kill_mid_solve_plugin(first: int, log: Path, marker: Path, delay: float = KI
 def test_worker_killed_mid_integration_costs_only_its_chunk(started, spec, reference, tmp_path):
     client = started[0]
     log, marker, out = tmp_path / "events.log", tmp_path / "killed", tmp_path / "store"
-    client.wait_for_workers(2, timeout=120)  # one chunk per worker (none queued behind)
-    pids = set(client.run(os.getpid).values())
+    pids = live_worker_pids(client)  # one chunk per worker (none queued behind)
     client.register_plugin(kill_mid_solve_plugin(4, log, marker), name="test-kill-mid-solve")
     try:
         run = sweep_cluster.run_sweep_cluster(spec, out, client, progress=False)
     finally:
         client.unregister_worker_plugin("test-kill-mid-solve")
-        client.wait_for_workers(2, timeout=120)  # the killed one restarted, for the next test
+        live_worker_pids(client)  # the killed one restarted, for the next test
     assert marker.exists()
     events = [line.split() for line in log.read_text().splitlines()]
     starts = Counter(int(key.split("-")[3]) for key, _, event, _ in events if event == "start")
@@ -410,7 +434,7 @@ def kill_once_plugin(first: int, log: Path, marker: Path):
 def test_killed_worker_costs_only_its_chunk(started, spec, reference, tmp_path):
     client = started[0]
     log, marker, out = tmp_path / "executions.log", tmp_path / "killed", tmp_path / "store"
-    pids = set(client.run(os.getpid).values())
+    pids = live_worker_pids(client)
     client.register_plugin(kill_once_plugin(4, log, marker), name="test-kill-once")
     try:
         run = sweep_cluster.run_sweep_cluster(spec, out, client, progress=False)
