@@ -669,8 +669,8 @@ def test_reliability_cli_summary_gives_no_p_form_for_an_unconverged_end_point():
     )
     assert "on the smooth limit state, exact margin there +0.140 N" in lines[2]
     assert lines[3] == (
-        "  FORM end point (starts [0], not converged, stopped: line search): |u| = 0.145, "
-        "g = +0.506 N (exact-margin root on its ray: none)"
+        "  FORM end point (starts [0]; not converged, g = +0.506 N, stopped: line search): "
+        "|u| = 0.145 (exact-margin root on its ray: none)"
     )
     assert "P_FORM" not in lines[3]
     assert "--rtol 1e-7 --atol 1e-9" in lines[4]  # the hint of a failed line search

@@ -19,7 +19,7 @@ from ..reliability import (
     SubsetSettings,
     analyze,
 )
-from ..reports.reliability_doc import write_report
+from ..reports.reliability_doc import unconverged_note, write_report
 from ..tuning import GradConfig, Objective
 from ._args import (
     add_cpu_devices,
@@ -60,11 +60,9 @@ def summary_lines(r: dict, label: str, path) -> list[str]:
         be = d["beta_exact"]
         root = f"exact-margin root on its ray: {'none' if be is None else f'{be:.3f}'}"
         if not d["converged"]:  # an end point, not a design point: no P_FORM
-            g = d["g_exact_N"] if d.get("g_exact_N") is not None else d["g_N"]
-            why = f", stopped: {d['stop']}" if d.get("stop") else ""
             lines.append(
-                f"  FORM end point (starts {d['starts']}, not converged{why}): "
-                f"|u| = {d['beta']:.3f}, g = {g:+.3f} N ({root})"
+                f"  FORM end point (starts {d['starts']}; {unconverged_note(d)}): "
+                f"|u| = {d['beta']:.3f} ({root})"
             )
             continue
         state = (

@@ -28,6 +28,15 @@ def _fmt(v, spec=".3g") -> str:
     return f"{v:{spec}}"
 
 
+def unconverged_note(d: dict) -> str:
+    """What to say of a FORM end point that did not converge (a design point's or a
+    start's dict): its margin (the exact one where it was taken there) and why it
+    stopped; used by this page and by `tether-jax reliability`."""
+    g = d["g_exact_N"] if d.get("g_exact_N") is not None else d["g_N"]
+    why = f", stopped: {d['stop']}" if d.get("stop") else ""
+    return f"not converged, g = {_fmt(g, '+.3f')} N{why}"
+
+
 def condense(result: dict) -> dict:
     """The summary of a result.json kept in the repository (no per-sample lists).
 
@@ -224,10 +233,7 @@ def _row(s: dict) -> list[str]:
         )
         p_form = d["p_form"]
     else:  # an end point off the limit state: its |u| is not a reliability index
-        g = d["g_exact_N"] if d.get("g_exact_N") is not None else d["g_N"]
-        why = f", stopped: {d['stop']}" if d.get("stop") else ""
-        beta_cell = f"{_fmt(d['beta'], '.3f')} (not converged, g = {_fmt(g, '+.3f')} N{why})"
-        p_form = None
+        beta_cell, p_form = f"{_fmt(d['beta'], '.3f')} ({unconverged_note(d)})", None
 
     def p(e, kind="monte_carlo"):
         if not e:
