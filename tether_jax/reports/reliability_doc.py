@@ -489,12 +489,13 @@ at most twice: then the start converges on the smooth margin with its last offse
 the exact margin at that u* is reported beside beta ("smooth limit state"). Where the
 exact margin is rough (the hard minimum of a tension that comes close to slack jumps by
 tenths of a newton between neighbouring inputs, as in the paper's Fig. 2), more renewals
-only move the point from one side of the limit state to the other (measured on
-fig2-paper without the cap, tol_g = 1e-3 N: 16 iterations, 6 to 11 renewals per start,
-no start converged). An earlier version took g from forward runs at every step with the
-soft margin's gradient: its line search compared two different functions, and it
-converged in none of the five analyses. A start stops unconverged after the iteration
-budget, a failed line search, or when it leaves |u| <= 8 while still safe (a margin that
+only move the point from one side of the limit state to the other (seen on fig2-paper
+without the cap, tol_g = 1e-3 N, in a run of 2026-12-24 whose output was not kept: 16
+iterations, 6 to 11 renewals per start, no start converged). An earlier version took
+g from forward runs at every step with the soft margin's gradient: its line search
+compared two different functions, and it converged in none of the five analyses. A
+start stops unconverged after the iteration budget, a failed line search, or when it
+leaves |u| <= 8 while still safe (a margin that
 levels off above zero). Each analysis below lists how far the soft margin sits from the
 hard one at the starts, and where each start ended. The gradient solve runs at rtol 1e-5,
 atol 1e-7 for Fig. 2 (the default) and at 1e-7, 1e-9 for Fig. 4 (`$TIGHT`): on the longer
