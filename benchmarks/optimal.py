@@ -8,8 +8,9 @@ Case: the scenario's retrieval from 100 km to the window's end with zero gains a
 `ThrustHistory` at the paper's feedback thrust (cell means on the knots), the problem's
 solve (`tuning.solve_case`: Dopri8, rtol 1e-6, atol 1e-8, checkpointed adjoint with 100
 checkpoints).  "forward" is `optimal.evaluate` under jit, "gradient" the
-`value_and_grad` of `optimal.augmented_lagrangian` (what one iteration costs); the best
-of --repeat runs after compilation; the compile times of both programs.  Results:
+`value_and_grad` of `optimal.augmented_lagrangian` (`optimal.lagrangian_value_and_grad`,
+what one iteration costs); the best of --repeat runs after compilation; the compile times
+of both programs (loads, where the compilation cache already holds them).  Results:
 benchmarks/results/optimal.json.
 """
 
@@ -57,7 +58,7 @@ def row(scenario: str, L_final: float, n_knots: int, repeat: int) -> dict:
     v = jnp.asarray(op.history_on_knots(r, p, prob.scenario.control.feedforward.s_knots))
     lam, rho, delta = jnp.zeros(len(op.CONSTRAINTS)), jnp.asarray(100.0), jnp.asarray(0.01)
     fwd = eqx.filter_jit(op.evaluate)
-    vg = eqx.filter_jit(eqx.filter_value_and_grad(op.augmented_lagrangian, has_aux=True))
+    vg = op.lagrangian_value_and_grad
     t0 = time.perf_counter()
     jax.block_until_ready(fwd(v, prob, delta))
     c_fwd = time.perf_counter() - t0

@@ -6,7 +6,6 @@ feedback thrust on impulse while the exact re-simulation meets every constraint.
 import dataclasses
 import math
 
-import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -231,7 +230,7 @@ def test_gradient_of_the_lagrangian_matches_central_differences(short_problem):
     at 1e-9)."""
     _, summary, start, (p, sc, end, r) = short_problem
     prob = _window_problem(p, sc, summary, end, r, rtol=1e-9, atol=1e-11)
-    vg = eqx.filter_jit(eqx.filter_value_and_grad(op.augmented_lagrangian, has_aux=True))
+    vg = op.lagrangian_value_and_grad
     lam = jnp.ones(len(op.CONSTRAINTS))
     rho, delta = jnp.asarray(10.0), jnp.asarray(0.01)
     v = jnp.asarray(start)

@@ -28,6 +28,7 @@ from ._loop import (
     FEASIBILITY_TOL,
     OptimalResult,
     OptimalSettings,
+    lagrangian_value_and_grad,
     optimize,
     read_checkpoint,
 )
@@ -87,6 +88,7 @@ __all__ = [
     "history_on_knots",
     "knots_uniform_in_time",
     "lagrangian_value",
+    "lagrangian_value_and_grad",
     "mode_rates",
     "open_loop_scenario",
     "optimize",

@@ -19,6 +19,7 @@ import optax
 
 from ..io import read_checkpoint_json, write_json
 from ..progress import iteration_reporter
+from ..solve import exported_jit
 from ._problem import CONSTRAINTS, Problem, augmented_lagrangian, update_multipliers
 
 CHECKPOINT_FORMAT = "tether-jax-optimal/1"
@@ -105,8 +106,29 @@ class OptimalResult:
     checkpoint: Path | None
 
 
-def _gradient_fn():
-    return eqx.filter_jit(eqx.filter_value_and_grad(augmented_lagrangian, has_aux=True))
+@exported_jit
+def lagrangian_value_and_grad(values, multipliers, penalty, prob: Problem, smoothing):
+    """`augmented_lagrangian` and its gradient in the knot values: one iteration's work.
+
+    Jitted, and kept across processes (`solve.exported_jit`): a warm `tether-jax
+    optimal` (or a resumed run) loads the program instead of tracing it again.  Pass
+    the multipliers, penalty and smoothing as arrays: they are then traced, and every
+    round of `optimize` runs the one program.
+
+    Args:
+        values: (3, n) knot values [N].
+        multipliers: (len(CONSTRAINTS),) lambda.
+        penalty: rho.
+        prob: the `Problem`.
+        smoothing: delta of the smooth |T| [N].
+
+    Returns:
+        ((Phi, (f, c, metrics)), dPhi/dvalues), as `augmented_lagrangian` with its
+        gradient.
+    """
+    return eqx.filter_value_and_grad(augmented_lagrangian, has_aux=True)(
+        values, multipliers, penalty, prob, smoothing
+    )
 
 
 def _entry(it, k, phi, f, c, m, smoothing, penalty) -> dict:
@@ -204,7 +226,7 @@ def optimize(
         rho = float(state["penalty"])
         prev_violation = float(state["prev_violation"])
         history = state["history"]
-    vg = _gradient_fn()
+    vg = lagrangian_value_and_grad
     report = iteration_reporter(progress, lambda e: _format(e, settings.outer * settings.inner))
     total = settings.outer * settings.inner
     start = len(history)
