@@ -15,6 +15,7 @@ import re
 import subprocess
 import sys
 
+import _programs as programs
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -24,7 +25,7 @@ import pytest
 import tether_jax as tj
 from tether_jax import sweep
 from tether_jax import tuning as tu
-from tether_jax.model import System, initial_state, vector_field, vector_field_and_thrusts
+from tether_jax.model import System, initial_state
 
 FIELDS = (
     "gains.K_0.const",
@@ -91,22 +92,9 @@ def test_implicit_derivative_of_the_acceleration_solve(name):
     sys_ = System(tj.paper_params(), sc.control, sc.schedule, sc.options)
     ys = _random_states(sc, 16)
     thetas = jnp.linspace(0.0, 3.0, 16)
-    direct = lambda t, y, s: vector_field_and_thrusts(t, y, s, implicit=False)[0]  # noqa: E731
-    ref = jax.vmap(lambda t, y: direct(t, y, sys_))(thetas, ys)
-    new = jax.vmap(lambda t, y: vector_field(t, y, sys_))(thetas, ys)
-    np.testing.assert_allclose(new, ref, rtol=1e-12, atol=1e-12 * float(jnp.max(jnp.abs(ref))))
     ct = jnp.asarray(np.random.default_rng(1).normal(size=ys.shape))
-
-    def vjp(fn):
-        def one(t, y, c):
-            _, pb = jax.vjp(lambda yy, s: fn(t, yy, s), y, sys_)
-            g_y, g_sys = pb(c)
-            return g_y, g_sys.params.m_s, g_sys.control.gains.K_c
-
-        return jax.vmap(one)(thetas, ys, ct)
-
-    a = vjp(direct)
-    b = vjp(vector_field)
+    (ref, new), (a, b) = programs.fields_and_vjps(thetas, ys, ct, sys_)
+    np.testing.assert_allclose(new, ref, rtol=1e-12, atol=1e-12 * float(jnp.max(jnp.abs(ref))))
     for x, y in zip(a, b, strict=True):
         np.testing.assert_allclose(y, x, rtol=1e-9, atol=1e-9 * float(jnp.max(jnp.abs(x))))
 
@@ -116,7 +104,7 @@ def test_solve_case_matches_simulate_with_the_hard_clip():
     p = tj.Params(L_final=jnp.asarray(15e3), thrust_limit=jnp.asarray(5.0))
     sc = tj.get_scenario("fig4")
     cfg = tu.GradConfig(clip_sharpness=None, gate_width=None)
-    m = jax.jit(lambda p, sc: tu.solve_case(p, sc, OBJECTIVE, cfg))(p, sc)
+    m = programs.solve_case(p, sc, OBJECTIVE, cfg)
     r = tj.simulate(p, sc)
     assert bool(m["ok"]) and not bool(m["slack"])
     assert float(m["s_end"]) == pytest.approx(float(m["s_final"]), rel=1e-12)
@@ -172,12 +160,7 @@ def test_vmap_of_grad_equals_grad_of_vmap(short_case):
     x = jnp.asarray(np.random.default_rng(3).normal(scale=0.01, size=tset.size))
     (_, aux), g_batch = tu.value_and_grad(x, tset, batch, OBJECTIVE, cfg)
 
-    def one(z, inputs, mult, off):
-        params, scenario = tset.apply(mult * tset.values(z) + off, inputs)
-        return tu.case_loss(params, scenario, OBJECTIVE, cfg)[0]
-
-    per_case = jax.jit(jax.vmap(jax.grad(one), in_axes=(None, 0, 0, 0)))
-    g_cases = per_case(x, batch.inputs, batch.mult, batch.off)
+    g_cases = programs.per_case_grads(x, tset, batch.inputs, batch.mult, batch.off, OBJECTIVE, cfg)
     np.testing.assert_allclose(
         np.mean(np.asarray(g_cases), axis=0), np.asarray(g_batch), rtol=1e-10, atol=1e-12
     )
@@ -434,29 +417,24 @@ def test_gradient_through_the_slack_event_matches_finite_differences():
     stay taut) stops at the slack event; the loss (impulse so far, incomplete penalty
     through the event location) is differentiated through the event's root."""
     p = tj.Params(L_final=50e3)
-    sc = tj.get_scenario("fig2", c_tilde=-2.0)
+    # (the alpha thruster saturates deeply here: K_0 has no gradient to speak of); the
+    # gains scaled about K_c = 1, K_gamma = 2 (`_programs.scaled_gains`)
+    sc = eqx.tree_at(
+        lambda t: (t.control.gains.K_c, t.control.gains.K_gamma.const),
+        tj.get_scenario("fig2", c_tilde=-2.0),
+        (1.0, 2.0),
+    )
     cfg = tu.GradConfig(rtol=1e-9, atol=1e-11)
+    args = (p, sc, OBJECTIVE, cfg)
 
-    def loss(z):
-        # (the alpha thruster saturates deeply here: K_0 has no gradient to speak of)
-        s = eqx.tree_at(
-            lambda t: (t.control.gains.K_c, t.control.gains.K_gamma.const),
-            sc,
-            (1.0 * (1 + z[0]), 2.0 * (1 + z[1])),
-        )
-        return tu.case_loss(p, s, OBJECTIVE, cfg)
+    def f(z):
+        return programs.scaled_gains_loss(z, *args)
 
-    f = eqx.filter_jit(loss)
     J, (terms, m) = f(jnp.zeros(2))
     assert bool(m["slack"]) and float(m["s_end"]) < 0.2 * float(m["s_final"])
     assert float(terms["incomplete"]) > 0
-
-    def loss_and_event(z):
-        J, (_, m) = loss(z)
-        return jnp.stack([J, m["s_end"]])
-
     # one reverse-mode program for both: the loss gradient and the event's sensitivity
-    jac = jax.jit(jax.jacrev(loss_and_event))(jnp.zeros(2))
+    jac = programs.scaled_gains_loss_and_end_jacobian(jnp.zeros(2), *args)
     g, ds = jac[0], jac[1]
     assert np.all(np.isfinite(np.asarray(g))) and np.all(np.asarray(g) != 0.0)
     h = 1e-2  # the loss (~15) carries ~1e-8 of solver noise: h = 1e-4 would amplify it
@@ -481,20 +459,14 @@ def test_gradient_through_the_quasi_static_model_matches_finite_differences():
     p = tj.Params(L_final=15e3)
     sc = tj.get_scenario("fig4", options=tj.ModelOptions(longitudinal="quasi_static"))
     cfg = tu.GradConfig(rtol=1e-10, atol=1e-12, slack_event=False)
-    g0 = sc.control.gains
+    args = (p, sc, OBJECTIVE, cfg)  # K_c, K_gamma scaled by (1 + z): _programs.scaled_gains
 
-    def loss(z):
-        s = eqx.tree_at(
-            lambda t: (t.control.gains.K_c, t.control.gains.K_gamma.const),
-            sc,
-            (g0.K_c * (1 + z[0]), g0.K_gamma.const * (1 + z[1])),
-        )
-        return tu.case_loss(p, s, OBJECTIVE, cfg)
+    def f(z):
+        return programs.scaled_gains_loss(z, *args)
 
-    f = eqx.filter_jit(loss)
     J, (terms, m) = f(jnp.zeros(2))
     assert bool(m["ok"]) and np.isfinite(float(J))
-    g = jax.jit(jax.grad(lambda z: loss(z)[0]))(jnp.zeros(2))
+    g = programs.scaled_gains_grad(jnp.zeros(2), *args)
     assert np.all(np.isfinite(np.asarray(g))) and np.all(np.asarray(g) != 0.0)
     # measured: relative error 1.2e-4 (K_c) and 1.6e-5 (K_gamma) at h = 1e-2; at rtol 1e-8
     # solver noise dominates below h ~ 1e-2 (1e-3 to 2e-1 at h = 1e-4)
