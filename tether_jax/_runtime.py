@@ -26,9 +26,12 @@ from pathlib import Path
 
 CACHE_ENV = "TETHER_JAX_CACHE_DIR"
 OFF_VALUES = ("off", "0", "false", "no", "none")
-# entries of programs that compile faster than this are not written (JAX's own default is
-# 1 s; the package's mid-size programs, e.g. the linear analysis, take 0.1-1 s)
-MIN_COMPILE_TIME_S = 0.1
+# entries of programs that compile faster than this are not written.  JAX's own default
+# is 1 s; 0 writes every program, also the one-primitive programs of op-by-op (eager)
+# code in notebooks and tests, each compiled in milliseconds but thousands of them: a
+# warm run of eager-heavy tests took 17 s with 0 against 42 s with 0.1 (the 845 small
+# entries they added: 3.7 MB; docs/performance.md, "The test suite's time")
+MIN_COMPILE_TIME_S = 0.0
 # LRU eviction above this, where JAX supports it and the `filelock` package is installed
 # (otherwise the folder grows until it is cleared by hand)
 MAX_CACHE_BYTES = 4 * 1024**3
