@@ -50,6 +50,26 @@ def test_import_order_does_not_matter_for_the_error_mode():
     assert r.stdout.strip() == "nan" and "Warning" not in r.stderr
 
 
+def test_every_program_is_cached_unless_the_user_set_jax_s_threshold(tmp_path):
+    """The cache keeps programs however quickly they compiled (`MIN_COMPILE_TIME_S` = 0:
+    eager code compiles thousands of one-primitive programs in milliseconds each); a
+    threshold the user gave JAX in the environment is left alone."""
+    import subprocess
+    import sys
+
+    code = "import jax, tether_jax; print(jax.config.jax_persistent_cache_min_compile_time_secs)"
+    env = {k: v for k, v in os.environ.items() if k != _runtime.MIN_COMPILE_ENV}
+    env["TETHER_JAX_CACHE_DIR"] = str(tmp_path / "cache")
+    seen = []
+    for user in (None, "2.5"):
+        if user is not None:
+            env[_runtime.MIN_COMPILE_ENV] = user
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+        assert r.returncode == 0, r.stderr
+        seen.append(float(r.stdout.strip()))
+    assert seen == [_runtime.MIN_COMPILE_TIME_S, 2.5] and _runtime.MIN_COMPILE_TIME_S == 0.0
+
+
 @pytest.mark.parametrize("name, longitudinal", [("fig4", "full"), ("fig2", "quasi_static")])
 def test_compiled_solves_carry_no_host_callbacks(name, longitudinal):
     """A program with a host callback is never written to JAX's persistent cache (any

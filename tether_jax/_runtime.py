@@ -32,6 +32,7 @@ OFF_VALUES = ("off", "0", "false", "no", "none")
 # warm run of eager-heavy tests took 17 s with 0 against 42 s with 0.1 (the 845 small
 # entries they added: 3.7 MB; docs/performance.md, "The test suite's time")
 MIN_COMPILE_TIME_S = 0.0
+MIN_COMPILE_ENV = "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"
 # LRU eviction above this, where JAX supports it and the `filelock` package is installed
 # (otherwise the folder grows until it is cleared by hand)
 MAX_CACHE_BYTES = 4 * 1024**3
@@ -95,7 +96,8 @@ def enable_compilation_cache(path: str | os.PathLike | None) -> Path | None:
         )
         return None
     jax.config.update("jax_compilation_cache_dir", str(path))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_TIME_S)
+    if MIN_COMPILE_ENV not in os.environ:  # the user's own JAX setting wins
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_TIME_S)
     try:  # JAX reads the folder once, at its first compile: make it read it again
         from jax.experimental.compilation_cache import compilation_cache
 
