@@ -1,10 +1,13 @@
 """Time to first result, cold and warm: what JAX's persistent compilation cache saves.
 
     python benchmarks/startup.py [--repeat 2] [--no-notebook] [--quick] [--only CASE ...]
+                                 [--interleave]
 
 Each case runs as a new process (a user's command line), first with an empty cache
 folder (cold: every program compiled), then again with the folder the first run filled
-(warm: programs loaded).  Cases:
+(warm: programs loaded); with --interleave every case runs cold first and then the warm
+runs go in turns (A B A B ...), so that a drift of the machine's speed falls on all of
+them alike (how two cases should be compared).  Cases:
 
 * `tether-jax simulate fig4` (target: warm <= 5 s from command start to the summary);
 * `tether-jax simulate fig2 --longitudinal quasi_static`;
@@ -24,6 +27,7 @@ Run it on an otherwise idle machine: the numbers are wall times.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import statistics
 import subprocess
@@ -104,6 +108,11 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=2, help="warm runs per case (median)")
     ap.add_argument("--no-notebook", action="store_true")
+    ap.add_argument(
+        "--interleave",
+        action="store_true",
+        help="all cases cold first, then their warm runs in turns (a fair comparison)",
+    )
     ap.add_argument("--quick", action="store_true", help="imports and simulate fig4 only")
     ap.add_argument(
         "--only",
@@ -113,48 +122,78 @@ def main(argv=None) -> int:
     )
     args = ap.parse_args(argv)
     info = machine_info(jax_info=False)
+    selected = cases(args)
     rows = []
-    for name, (cmd, extra) in cases(args).items():
-        with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as work:
-            env = {
-                **os.environ,
-                "TETHER_JAX_CACHE_DIR": cache,
-                "TETHER_JAX_NOTEBOOK_OUT": work,
-                **extra,
-            }
+    with contextlib.ExitStack() as stack:
+        folders = {
+            name: (
+                stack.enter_context(tempfile.TemporaryDirectory()),
+                stack.enter_context(tempfile.TemporaryDirectory()),
+            )
+            for name in selected
+        }
+
+        def run(name):
+            cmd, extra = selected[name]
+            cache, work = folders[name]
+            env = {**os.environ, "TETHER_JAX_CACHE_DIR": cache, "TETHER_JAX_NOTEBOOK_OUT": work}
+            env.update(extra)
             env.pop("JAX_COMPILATION_CACHE_DIR", None)
-            cold, cold_summary = timed(cmd, env, Path(work))
-            warm = [timed(cmd, env, Path(work)) for _ in range(args.repeat)]
+            return timed(cmd, env, Path(work))
+
+        # --interleave: every case cold, then the warm runs in turns (A B A B ...), so a
+        # drift of the machine's speed during the run falls on all cases alike
+        order = list(selected)
+        cold = {}
+        warm = {name: [] for name in order}
+        if args.interleave:
+            for name in order:
+                cold[name] = run(name)
+            for _ in range(args.repeat):
+                for name in order:
+                    warm[name].append(run(name))
+        else:
+            for name in order:
+                cold[name] = run(name)
+                warm[name] = [run(name) for _ in range(args.repeat)]
+        for name in order:
+            cmd, extra = selected[name]
+            cache = folders[name][0]
             entries = len([p for p in Path(cache).iterdir() if p.is_file()])
             exported = Path(cache) / "exported"
             programs = len(os.listdir(exported)) if exported.is_dir() else 0
-        row = {
-            "case": name,
-            "cold_s": round(cold, 2),
-            "warm_s": round(statistics.median(w for w, _ in warm), 2),
-            "warm_runs_s": [round(w, 2) for w, _ in warm],
-            "cache_entries": entries,
-            "exported_programs": programs,
-            "env": extra,
-        }
-        if cold_summary is not None:  # a `simulate`: also the time to its summary
-            row["cold_to_summary_s"] = round(cold_summary, 2)
-            row["warm_to_summary_s"] = round(statistics.median(s for _, s in warm), 2)
-        rows.append(row)
-        to_summary = (
-            f", summary at {row['warm_to_summary_s']:.1f} s" if "warm_to_summary_s" in row else ""
-        )
-        print(
-            f"{name:36s} cold {cold:7.1f} s   warm {row['warm_s']:6.1f} s{to_summary}   "
-            f"({entries} cache entries, {programs} exported programs)",
-            flush=True,
-        )
+            (cold_s, cold_summary), runs = cold[name], warm[name]
+            row = {
+                "case": name,
+                "cold_s": round(cold_s, 2),
+                "warm_s": round(statistics.median(w for w, _ in runs), 2),
+                "warm_runs_s": [round(w, 2) for w, _ in runs],
+                "cache_entries": entries,
+                "exported_programs": programs,
+                "env": extra,
+            }
+            if cold_summary is not None:  # a `simulate`: also the time to its summary
+                row["cold_to_summary_s"] = round(cold_summary, 2)
+                row["warm_to_summary_s"] = round(statistics.median(s for _, s in runs), 2)
+                row["warm_runs_to_summary_s"] = [round(s, 2) for _, s in runs]
+            rows.append(row)
+            to_summary = (
+                f", summary at {row['warm_to_summary_s']:.1f} s"
+                if "warm_to_summary_s" in row
+                else ""
+            )
+            print(
+                f"{name:36s} cold {cold_s:7.1f} s   warm {row['warm_s']:6.1f} s{to_summary}   "
+                f"({entries} cache entries, {programs} exported programs)",
+                flush=True,
+            )
     target = next((r for r in rows if r["case"] == "simulate fig4"), None)
     result = {
         "benchmark": "startup",
         "description": __doc__.strip().splitlines()[0],
         "machine": info,
         "rows": rows,
+        "interleaved": bool(args.interleave),
         "targets": {
             "simulate fig4 warm <= 5 s (command start to the summary)": (
                 None if target is None else target["warm_to_summary_s"] <= 5.0
