@@ -217,6 +217,33 @@ def test_example_specs_load_and_sample():
         assert not batch.invalid  # the example's dispersions draw valid inputs
 
 
+def test_example_variants_draw_the_base_specs_samples():
+    """The -qs and -fast variants of an example change the model or the tolerance, not
+    the samples: sample i of a variant is sample i of the base spec (their comparison in
+    docs/performance.md is sample by sample).  The fast Fig. 4 spec is the quasi-static
+    model at rtol 1e-5, chunk 128."""
+    folder = ROOT / "examples" / "sweeps"
+    variants = {"fig4": ("qs", "fast"), "fig2": ("qs",)}
+    for name, kinds in variants.items():
+        base = sweep.load_spec(folder / f"{name}-dispersions.toml")
+        ref = sweep.sample_values(base, range(256))
+        for kind in kinds:
+            v = sweep.load_spec(folder / f"{name}-dispersions-{kind}.toml")
+            assert (v.scenario, v.seed, v.dispersions) == (
+                base.scenario,
+                base.seed,
+                base.dispersions,
+            )
+            got = sweep.sample_values(v, range(256))
+            assert got.keys() == ref.keys()
+            for k in ref:
+                np.testing.assert_array_equal(got[k], ref[k], err_msg=f"{name}-{kind}: {k}")
+            assert v.options["longitudinal"] == "quasi_static"
+    fast = sweep.load_spec(folder / "fig4-dispersions-fast.toml")
+    assert (fast.solver.rtol, fast.solver.atol, fast.chunk) == (1e-5, 1e-7, 128)
+    assert fast.samples == 10_000
+
+
 BAD_SPECS = [
     (
         dict(dispersions={"params.mass": {"dist": "normal", "mean": 1.0, "std": 1.0}}),
