@@ -9,8 +9,8 @@ programs and a warm run loads them instead of tracing (the quasi-static gradient
 alone traced for ~25 s of a warm suite; docs/performance.md, "The test suite's time").
 This file is in each program's key: editing it re-exports them.
 
-Each takes the test's perturbation `z` first, then the problem as pytrees (arrays
-traced, everything else static, as in `eqx.filter_jit`).
+Arguments are positional, the values a test varies first, then the problem as pytrees
+(arrays traced, everything else static, as in `eqx.filter_jit`).
 """
 
 import equinox as eqx
