@@ -160,9 +160,11 @@ def passes(err):
     imp = err.get("impulse_total")
     env = [err.get(k) for k in ("tension_min_below_3km_vs_mean", "tension_max_below_3km_vs_mean")]
     ok_env = (
-        all(e is not None and e <= 0.05 for e in env) if any(e is not None for e in env) else True
+        all(e is not None and e <= _solvers.TOL_TENSION for e in env)
+        if any(e is not None for e in env)
+        else True
     )
-    return imp is not None and imp <= 0.01 and ok_env
+    return imp is not None and imp <= _solvers.TOL_IMPULSE and ok_env
 
 
 def vf_cost_us(scenario, model):

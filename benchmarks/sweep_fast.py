@@ -25,6 +25,7 @@ benchmarks/results/sweep_fast.json.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import re
 import subprocess
 import sys
@@ -44,7 +45,12 @@ SPECS = ROOT / "examples" / "sweeps"
 COMPUTED = re.compile(
     r"(\d+) computed in (\d+) chunk\(s\) of (\d+) on (\d+) device\(s\), ([\d.]+) s"
 )
-IMPULSE_TOL, ENVELOPE_TOL = 0.01, 0.05
+# the accuracy table's tolerances, from benchmarks/solvers.py (as benchmarks/stiff.py)
+_spec = importlib.util.spec_from_file_location("_solvers", Path(__file__).parent / "solvers.py")
+_solvers = importlib.util.module_from_spec(_spec)
+sys.modules["_solvers"] = _solvers  # its dataclasses look their module up
+_spec.loader.exec_module(_solvers)
+IMPULSE_TOL, ENVELOPE_TOL = _solvers.TOL_IMPULSE, _solvers.TOL_TENSION
 
 
 def run_sweep(spec: Path, samples: int, out: Path) -> dict:
