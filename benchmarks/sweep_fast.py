@@ -25,7 +25,6 @@ benchmarks/results/sweep_fast.json.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import re
 import subprocess
 import sys
@@ -36,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import solvers  # noqa: E402
 from _common import machine_info, write_result  # noqa: E402
 
 from tether_jax.sweep import report as sweep_report  # noqa: E402
@@ -45,12 +45,8 @@ SPECS = ROOT / "examples" / "sweeps"
 COMPUTED = re.compile(
     r"(\d+) computed in (\d+) chunk\(s\) of (\d+) on (\d+) device\(s\), ([\d.]+) s"
 )
-# the accuracy table's tolerances, from benchmarks/solvers.py (as benchmarks/stiff.py)
-_spec = importlib.util.spec_from_file_location("_solvers", Path(__file__).parent / "solvers.py")
-_solvers = importlib.util.module_from_spec(_spec)
-sys.modules["_solvers"] = _solvers  # its dataclasses look their module up
-_spec.loader.exec_module(_solvers)
-IMPULSE_TOL, ENVELOPE_TOL = _solvers.TOL_IMPULSE, _solvers.TOL_TENSION
+# the accuracy table's tolerances (benchmarks/solvers.py, also used by stiff.py)
+IMPULSE_TOL, ENVELOPE_TOL = solvers.TOL_IMPULSE, solvers.TOL_TENSION
 
 
 def run_sweep(spec: Path, samples: int, out: Path) -> dict:
