@@ -946,3 +946,67 @@ def test_tuning_gradient_with_assumed_modes_matches_central_differences():
     h, v = 1e-4, np.array([0.6, 0.8])
     fd = (f(x + h * v) - f(x - h * v)) / (2 * h)
     assert float(g @ v) == pytest.approx(fd, rel=2e-4)
+
+
+def test_single_retrievals_of_different_values_share_one_program(monkeypatch):
+    """`simulate_assumed_modes` turns Python floats into arrays before its compiled solve
+    (as `simulate` does): two samples of different mass, modulus and initial angles, given
+    as plain Python floats, trace the solve once (they traced it once each, every value a
+    static argument).  The thrusts at the saved steps, whose count differs from run to
+    run, are evaluated on a power-of-two number of rows (one program for runs of similar
+    length, not one per run) and equal the unpadded evaluation.  Traced with the exported
+    programs off (a warm process would load them)."""
+    import equinox as eqx
+
+    from tether_jax import sweep
+    from tether_jax.solve import Status, _assumed_modes, _exported, simulate_assumed_modes
+
+    rows = _assumed_modes._padded_rows
+    assert [rows(n) for n in (0, 1, 2, 3, 1024, 1025)] == [1, 1, 2, 4, 1024, 2048]
+    spec = _short_spec()
+    cfg = spec.solver.config()
+
+    def python_floats(tree):
+        return jax.tree.map(lambda x: float(x) if np.ndim(x) == 0 else x, tree)
+
+    inputs = [python_floats(sweep.sample_inputs(spec, i)) for i in range(2)]
+    assert type(inputs[0][0].m_s) is float and inputs[0][0].m_s != inputs[1][0].m_s
+    traces = {"solve": 0, "thrusts": 0}
+    real_retrieval = _assumed_modes._retrieval
+    real_thrusts = _assumed_modes.ams.vector_field_and_thrusts
+
+    def retrieval(*args, **kwargs):
+        traces["solve"] += 1
+        return real_retrieval(*args, **kwargs)
+
+    def thrusts(*args, **kwargs):
+        traces["thrusts"] += 1
+        return real_thrusts(*args, **kwargs)
+
+    jax.clear_caches()
+    monkeypatch.setenv(_exported.EXPORTS_ENV, "off")
+    monkeypatch.setattr(_assumed_modes, "_retrieval", retrieval)
+    runs = [simulate_assumed_modes(p, s, MC(2, 2), cfg) for p, s in inputs]
+    assert [r.status for r in runs] == [Status.REACHED_FINAL_LENGTH] * 2
+    assert traces["solve"] == 1
+    # the thrusts of two runs of different lengths in one padded size: one trace
+    p, s = _assumed_modes.float_leaves_as_arrays(*inputs[1])
+    _, ts, ys, _ = _assumed_modes._solve_steps(p, s, cfg, MC(2, 2))
+    keep = np.isfinite(np.asarray(ts))
+    ts, ys = np.asarray(ts)[keep], np.asarray(ys)[keep]
+    n1 = len(ts)
+    n2 = rows(n1) // 2 + 1  # the shortest run padded to the same size
+    assert n1 == len(runs[1].history["theta"]) and n2 < n1 and rows(n2) == rows(n1)
+    jax.clear_caches()
+    monkeypatch.setattr(_assumed_modes.ams, "vector_field_and_thrusts", thrusts)
+    padded = [_assumed_modes._step_thrusts(p, s, MC(2, 2), ts[:n], ys[:n]) for n in (n1, n2)]
+    assert traces["thrusts"] == 1
+    monkeypatch.undo()
+    # the padded evaluation: the run's history, and the unpadded evaluation on its rows
+    direct = eqx.filter_jit(_assumed_modes._thrusts.__wrapped__)(
+        p, s, MC(2, 2), jnp.asarray(ts), jnp.asarray(ys)
+    )
+    np.testing.assert_allclose(padded[0], np.asarray(direct), rtol=1e-13, atol=1e-13)
+    np.testing.assert_array_equal(padded[1], padded[0][:n2])
+    for k, name in enumerate(("T_alpha", "T_gamma", "T_c")):
+        np.testing.assert_array_equal(runs[1].history[name], padded[0][:, k])

@@ -159,6 +159,7 @@ def _status(params, scenario, sol):
     return status.astype(jnp.int32)
 
 
+@exported_jit
 def _thrusts(params, scenario, modes, ts, ys):
     sys = _system(params, scenario)
 
@@ -168,7 +169,27 @@ def _thrusts(params, scenario, modes, ts, ys):
     return jax.vmap(one)(ts, ys)
 
 
-_thrusts_jit = eqx.filter_jit(_thrusts)  # one shape per run: not worth keeping
+def _padded_rows(n: int) -> int:
+    """The rows `_step_thrusts` evaluates for n steps: the next power of two (at least 1),
+    so that runs of similar length share one compiled program instead of one each."""
+    return 1 << max(n - 1, 0).bit_length()
+
+
+def _step_thrusts(params, scenario, modes, ts, ys):
+    """The applied thrusts [N] at the saved steps (ts, ys as NumPy arrays, n rows).
+
+    Evaluated on `_padded_rows(n)` rows (the last step repeated), then cut to n.
+
+    Returns:
+        (n, 3) NumPy array.
+    """
+    n = len(ts)
+    if n == 0:
+        return np.zeros((0, 3))
+    pad = _padded_rows(n) - n
+    ts_p = np.concatenate([ts, np.repeat(ts[-1:], pad)])
+    ys_p = np.concatenate([ys, np.repeat(ys[-1:], pad, axis=0)])
+    return np.asarray(_thrusts(params, scenario, modes, jnp.asarray(ts_p), jnp.asarray(ys_p)))[:n]
 
 
 class AssumedModesRun(eqx.Module):
@@ -244,11 +265,13 @@ def simulate_assumed_modes(
         raise ValueError(f"modes must be an assumed_modes.ModeCounts, got {modes!r}")
     cfg = cfg or SolverConfig()
     ams.check_supported(_system(params, scenario))
+    # Python floats as arrays (as `simulate`): one program per structure, not per value
+    params, scenario, cfg = float_leaves_as_arrays(params, scenario, cfg)
     status, ts, ys, steps = _solve_steps(params, scenario, cfg, modes)
     ts, ys = np.asarray(ts), np.asarray(ys)
     keep = np.isfinite(ts)
     ts, ys = ts[keep], ys[keep]
-    T = np.asarray(_thrusts_jit(params, scenario, modes, jnp.asarray(ts), jnp.asarray(ys)))
+    T = _step_thrusts(params, scenario, modes, ts, ys)
     history = _history(params, modes, ts, ys, T)
     return AssumedModesRun(
         modes=modes,
