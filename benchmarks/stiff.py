@@ -34,7 +34,6 @@ printed at the end (quoted in docs/performance.md).
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import os
 import sys
@@ -49,11 +48,10 @@ import numpy as np
 import tether_jax as tj
 
 ROOT = Path(__file__).resolve().parent
-_spec = importlib.util.spec_from_file_location("_solvers", ROOT / "solvers.py")
-_solvers = importlib.util.module_from_spec(_spec)
-sys.modules["_solvers"] = _solvers  # its dataclasses look their module up
-_spec.loader.exec_module(_solvers)
-machine_info = _solvers.machine_info
+sys.path.insert(0, str(ROOT))
+import solvers  # noqa: E402
+
+machine_info = solvers.machine_info
 
 STAGES = {"Dopri8": 13, "Tsit5": 6}
 KEYS = {
@@ -160,11 +158,11 @@ def passes(err):
     imp = err.get("impulse_total")
     env = [err.get(k) for k in ("tension_min_below_3km_vs_mean", "tension_max_below_3km_vs_mean")]
     ok_env = (
-        all(e is not None and e <= _solvers.TOL_TENSION for e in env)
+        all(e is not None and e <= solvers.TOL_TENSION for e in env)
         if any(e is not None for e in env)
         else True
     )
-    return imp is not None and imp <= _solvers.TOL_IMPULSE and ok_env
+    return imp is not None and imp <= solvers.TOL_IMPULSE and ok_env
 
 
 def vf_cost_us(scenario, model):
