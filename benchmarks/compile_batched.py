@@ -42,8 +42,11 @@ CASES = {
 }
 
 ONE = """
-import json, sys, time
+import json, os, sys, time
 t_start = time.perf_counter()
+if os.environ.get("AB_TREE"):  # benchmarks/ab_revision.py: that revision's package
+    sys.meta_path = [f for f in sys.meta_path if "editable" not in (type(f).__module__ or "")]
+    sys.path.insert(0, os.environ["AB_TREE"])
 from tether_jax.cli._args import default_cpu_devices, set_cpu_devices
 from tether_jax.cli._sweep import spec_chunk
 spec_path, out = sys.argv[1], sys.argv[2]

@@ -15,10 +15,13 @@ per call, more than the stage itself at small batches.  Stages (per evaluation):
                   saturation (Eqs. 13, 15, 16);
 * `drag`          the aerodynamic generalized forces (atmosphere, relative wind);
 * `residual`      one evaluation of the A1-A8 residual;
-* `accel_solve`   the acceleration solve as the model runs it: residual, the 4-tangent
-                  arrow mass matrix, the Schur-complement solve (`model.solve_affine_arrow`);
-* `accel_dense`   the same by the former path, for the ratio in one run: 8 tangents and
-                  the unrolled dense elimination (`model.mass_and_bias`, `solve_unrolled`);
+* `accel_solve`   the acceleration solve as the model runs it: the residual at q'' = 0,
+                  the mass matrix's entries in closed form (`model.acceleration_system`),
+                  the Schur-complement solve on them (`model.solve_arrow_entries`);
+* `accel_tangents` the same by the former path, for the ratio in one run: the arrow mass
+                  matrix from 4 forward-mode tangents (`model.solve_affine_arrow`);
+* `accel_dense`   the path before that: 8 tangents and the unrolled dense elimination
+                  (`model.mass_and_bias`, `solve_unrolled`);
 * `vector_field`  the whole vector field (all of the above, as the solver calls it);
 * `rk_stages`     the solver's own stage arithmetic: one step of the package's Dopri8
                   (`solve.LoopedDopri8`) with a trivial vector field (f = -y) on the
@@ -55,6 +58,7 @@ STAGES = (
     "drag",
     "residual",
     "accel_solve",
+    "accel_tangents",
     "accel_dense",
     "vector_field",
     "rk_stages",
@@ -186,6 +190,7 @@ def member_stages(scenario_name: str, batch: int):
     import jax.numpy as jnp
 
     from tether_jax import model
+    from tether_jax.model import _linalg
     from tether_jax.solve import (
         LoopedDopri8,
         monitor_values,
@@ -217,6 +222,14 @@ def member_stages(scenario_name: str, batch: int):
         return feed(yy, model.residual(qd, 0.0, q, qd, ctx.eta_p, ctx.nd, jnp.zeros(8), sc.options))
 
     def accel_solve(th, yy):
+        if not hasattr(model, "acceleration_system"):  # a revision before the closed form
+            return accel_tangents(th, yy)  # (benchmarks/ab_revision.py): its model's path
+        q, qd, eta, ctx = ctx_of(th, yy)
+        M, r0 = model.acceleration_system(sys_, th, q, qd, eta, ctx, jnp.zeros(8, yy.dtype))
+        M, r0 = _linalg.barrier((M, r0))  # as `_full._solve_qdd`
+        return feed(yy, model.solve_arrow_entries(M, -r0))
+
+    def accel_tangents(th, yy):
         q, qd, eta, ctx = ctx_of(th, yy)
         r = model.acceleration_residual(sys_, th, q, qd, eta, ctx, jnp.zeros(8, yy.dtype))
         return feed(yy, model.solve_affine_arrow(r, dtype=yy.dtype)[0])
@@ -263,6 +276,7 @@ def member_stages(scenario_name: str, batch: int):
         "drag": drag,
         "residual": residual,
         "accel_solve": accel_solve,
+        "accel_tangents": accel_tangents,
         "accel_dense": accel_dense,
         "vector_field": vector_field,
         "rk_stages": rk_with(LoopedDopri8()),

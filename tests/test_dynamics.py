@@ -158,8 +158,9 @@ def test_mass_matrix_is_an_arrow_and_its_solve_is_exact(name, options):
     """The mass matrix of A1-A8 has exactly the arrow structure `ARROW_ROWS` (rigid
     columns dense, unit transverse diagonal, a 2x2 longitudinal block, alpha <-> B and
     gamma <-> A couplings), also with a state-dependent schedule (eta'' through alpha''
-    and gamma''); the 4-tangent assembly equals the 8-tangent one and the Schur solve
-    the dense LAPACK one."""
+    and gamma''); the 4-tangent assembly equals the 8-tangent one, the closed form the
+    model solves with (`mass_matrix` plus the schedule's e g^T: `acceleration_system`)
+    equals both to rounding, and the Schur solve the dense LAPACK one."""
     from tether_jax.model import _linalg as la
 
     rng = np.random.default_rng(3)
@@ -177,6 +178,17 @@ def test_mass_matrix_is_an_arrow_and_its_solve_is_exact(name, options):
         assert np.all(M[~mask] == 0.0)
         np.testing.assert_array_equal(np.asarray(Ma), M)
         np.testing.assert_array_equal(np.asarray(r0a), np.asarray(r0))
+        entries, r0c = model.acceleration_system(sys_, th, q, qd, eta, ctx, forces)
+        Mc = model.acceleration_matrix(sys_, th, q, qd, eta, ctx)
+        zeros = np.array([[isinstance(x, float) and x == 0.0 for x in row] for row in entries])
+        assert np.all(zeros[~mask])  # structural zeros outside the arrow: skipped by the solve
+        assert np.all(np.asarray(Mc)[~mask] == 0.0)
+        np.testing.assert_allclose(np.asarray(Mc), M, rtol=1e-14, atol=1e-15 * np.max(np.abs(M)))
+        np.testing.assert_allclose(np.asarray(r0c), np.asarray(r0), rtol=1e-15, atol=0.0)
         x_ref = np.linalg.solve(M, -np.asarray(r0))
         x = np.asarray(la.solve_arrow(Ma, -r0a))
         np.testing.assert_allclose(x, x_ref, rtol=1e-11, atol=1e-12 * np.max(np.abs(x_ref)))
+        xc = np.asarray(la.solve_arrow_entries(entries, -r0c))
+        np.testing.assert_allclose(xc, x_ref, rtol=1e-11, atol=1e-12 * np.max(np.abs(x_ref)))
+        xl = np.asarray(la.lu_solve_unrolled(la.lu_unrolled(entries), -r0c))  # zeros skipped
+        np.testing.assert_allclose(xl, x_ref, rtol=1e-11, atol=1e-12 * np.max(np.abs(x_ref)))

@@ -78,7 +78,7 @@ def vector_field_and_thrusts(theta, y, sys: System, implicit: bool = True):
         sys: the `System`.
         implicit: differentiate the acceleration solve by the implicit function theorem
             (`_linalg.implicit_solution`; the default, and what `vector_field` does) or,
-            with False, through the forward-mode assembly of the mass matrix and the
+            with False, through the assembly of the mass matrix and the
             elimination (same numbers; kept as the reference for the tests and the
             gradient benchmark).
 

@@ -4,9 +4,9 @@ Generalized coordinates (paper's order):
     q = (alpha, gamma, A1, A2, B1, B2, C1, C2)
 with primes denoting d/dtheta (theta = true anomaly).  The eight equations are
 linear in q'' (and in eta''); `residual` evaluates LHS - RHS for given q'' and eta'',
-and `solve_accelerations` assembles the mass matrix by forward-mode differentiation
-of that affine map (4 tangents: it has the arrow structure of `_linalg.ARROW_ROWS`) and
-solves it by its Schur complement.
+`mass_matrix` gives the coefficients of q'' and eta'' in closed form (the arrow
+structure of `_linalg.ARROW_ROWS`), and `solve_accelerations` solves the affine system
+by its Schur complement.
 
 Row scalings are the paper's: A1, A2, A7 divided by m_s L^2 thetadot^2, A3-A6 by
 rho_t L^3 thetadot^2, and A8 = (C1-equation - C2-equation) / nu.  See docs/model.md
@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._linalg import solve_affine_arrow
+from ._linalg import solve_arrow_entries
 from ._options import ModelOptions
 from ._params import K_CONST, NDGroups
 from ._state import A1, A2, B1, B2, C1, C2
@@ -202,6 +202,83 @@ def residual(qdd, eta_pp, q, qd, eta_p, nd: NDGroups, forces, opt: ModelOptions)
     return lhs - forces
 
 
+def mass_entries(q, nd: NDGroups, opt: ModelOptions):
+    """The coefficients of q'' and eta'' in `residual`, written out, as scalars.
+
+    A1-A8 are affine in (q'', eta''): residual = M q'' + e eta'' + (the rest).  These are
+    the q'' and eta'' terms of the rows of `residual`, collected by hand (the tests check
+    them against its forward-mode derivatives for every `ModelOptions` switch).  M has
+    the arrow structure of `_linalg.ARROW_ROWS`; as nested lists of scalars (zeros as
+    Python 0.0) the solve reads them without an (8, 8) array between (`mass_matrix`
+    stacks them): docs/performance.md, "The mass matrix in closed form".
+
+    Args:
+        q: the coordinates (8,).
+        nd: nondimensional groups.
+        opt: structural options (only `a8_length_constant` enters).
+
+    Returns:
+        (M, e): M as 8 rows of 8 scalars, d residual / d q''; e as 8 scalars,
+        d residual / d eta''.
+    """
+    k, nu = K_CONST, nd.nu
+    a1, a2, b1, b2, c1, c2 = (q[i] for i in range(2, 8))
+    sg, cg = jnp.sin(q[1]), jnp.cos(q[1])
+    cg2 = cg * cg
+    knu = k * nu
+    nu3, nu5 = 1.0 + nu / 3.0, 1.0 + nu / 5.0
+    Aa, Bb = a1 - 0.5 * a2, b1 - 0.5 * b2  # A1 - A2/2, B1 - B2/2
+    A8, B8 = a1 - 0.125 * a2, b1 - 0.125 * b2
+    Cs, Cn = c1 + c2, c1 / 3.0 + c2 / 5.0
+    k8 = 12.0 / _PI2 * k
+    z = 0.0
+    # (A1): alpha'' in the rigid, k nu and (C1/3 + C2/5) terms
+    m00 = cg2 * nu3 + knu * 2.0 * sg * cg * Aa + 2.0 * nu * cg2 * Cn
+    M = [
+        # (A1) alpha; gamma'' and B'' in its k nu cg (B1 - B2/2) term
+        [m00, knu * sg * Bb, z, z, knu * cg, -0.5 * knu * cg, z, z],
+        # (A2) gamma
+        [knu * sg * Bb, nu3 + 2.0 * nu * Cn, -knu, 0.5 * knu, z, z, z, z],
+        # (A3)-(A6): unit diagonal; -k gamma'' and -(alpha'' sin gamma) B1 in A3, ...
+        [-sg * b1, -k, 1.0, z, z, z, z, z],
+        [-sg * b2, 0.5 * k, z, 1.0, z, z, z, z],
+        [k * cg + sg * a1, z, z, z, 1.0, z, z, z],
+        [-0.5 * k * cg + sg * a2, z, z, z, z, 1.0, z, z],
+        # (A7) C1 and (A8) the modified C2 row
+        [-2.0 * knu * cg * Bb, 2.0 * knu * Aa, z, z, z, z, nu3, nu5],
+        [-k8 * cg * B8, k8 * A8, z, z, z, z, 2.0 / 15.0, 2.0 / 35.0],
+    ]
+    # eta'' through Lambda = eta'' - ..., EL = eta'' + ... and the transverse lin terms
+    e = [
+        knu * cg * (3.0 * Bb - 4.0 * b1),
+        knu * (4.0 * a1 - 3.0 * Aa),
+        1.5 * a1 - 4.0 / 3.0 * a2,
+        4.0 / 3.0 * a1 + 1.5 * a2,
+        1.5 * b1 - 4.0 / 3.0 * b2,
+        4.0 / 3.0 * b1 + 1.5 * b2,
+        1.0 + 0.5 * nu + Cs,
+        opt.a8_length_constant,
+    ]
+    return M, e
+
+
+def mass_matrix(q, nd: NDGroups, opt: ModelOptions):
+    """`mass_entries` as arrays.
+
+    Args:
+        q: the coordinates (8,).
+        nd: nondimensional groups.
+        opt: structural options.
+
+    Returns:
+        (M, e): d residual / d q'' (8, 8) and d residual / d eta'' (8,).
+    """
+    M, e = mass_entries(q, nd, opt)
+    return jnp.stack([jnp.stack([jnp.asarray(x) for x in row]) for row in M]), jnp.stack(
+        [jnp.asarray(x) for x in e]
+    )
+
+
 def solve_accelerations(q, qd, eta_p, nd: NDGroups, forces, opt: ModelOptions, eta_pp=0.0):
     """q'' from A1-A8 for a prescribed eta'' (fixed-length or open-loop length law).
 
@@ -218,10 +295,9 @@ def solve_accelerations(q, qd, eta_p, nd: NDGroups, forces, opt: ModelOptions, e
         q'' (8,).
     """
 
-    def r(qdd):
-        return residual(qdd, eta_pp, q, qd, eta_p, nd, forces, opt)
-
-    return solve_affine_arrow(r, dtype=q.dtype)[0]
+    M, _ = mass_entries(q, nd, opt)
+    r0 = residual(jnp.zeros_like(q), eta_pp, q, qd, eta_p, nd, forces, opt)
+    return solve_arrow_entries(M, -r0)
 
 
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(24)

@@ -9,10 +9,18 @@ import jax.numpy as jnp
 
 from ._control import control_forces
 from ._environment import aerodynamic_forces
-from ._linalg import implicit_solution, solve_affine_arrow, solve_arrow
+from ._linalg import barrier, implicit_solution, solve_arrow_entries
 from ._longitudinal import AbstractLongitudinalModel
 from ._state import TIME, unpack
-from ._system import System, acceleration_residual, apply_limit, context, kelvin_voigt, raw_thrusts
+from ._system import (
+    System,
+    acceleration_residual,
+    acceleration_system,
+    apply_limit,
+    context,
+    kelvin_voigt,
+    raw_thrusts,
+)
 from ._traced import traced_once
 
 
@@ -26,9 +34,9 @@ def vector_field_and_thrusts(theta, y, sys: System, implicit: bool = True):
         sys: the `System`.
         implicit: differentiate the acceleration solve by the implicit function theorem
             (`_linalg.implicit_solution`; the default, and what `vector_field` does) or,
-            with False, through the forward-mode assembly of the mass matrix and the
-            elimination (same numbers; kept as the reference for the tests and the
-            gradient benchmark).
+            with False, through the assembly of the mass matrix and the elimination
+            (same numbers; kept as the reference for the tests and the gradient
+            benchmark).
 
     Returns:
         (dy/dtheta, T): the vector field (N_STATE,) and the thrusts after saturation
@@ -42,7 +50,7 @@ def vector_field_and_thrusts(theta, y, sys: System, implicit: bool = True):
     forces = forces + aerodynamic_forces(p, ctx.orbit, theta, q, qd, ctx.eta_p, ctx.L, opt)  # P
     forces = forces - kelvin_voigt(sys, ctx, q, qd)
     args = (sys, theta, q, qd, eta, ctx, forces)
-    fns = (_solve_qdd, _qdd_residual, solve_arrow)
+    fns = (_solve_qdd, _qdd_residual, solve_arrow_entries)
     qdd = implicit_solution(fns, args) if implicit else _solve_qdd(args)[0]
     dt_dtheta = 1.0 / ctx.orbit.thetadot
     f = jnp.concatenate([qd, qdd, jnp.stack([ctx.eta_p, dt_dtheta]), jnp.abs(T) * dt_dtheta])
@@ -56,9 +64,13 @@ def _qdd_residual(qdd, args):
 
 def _solve_qdd(args):
     """(q'', M): A1-A8 are affine in q'', r = M q'' + r0, with M of the arrow structure
-    of `ARROW_ROWS` (assembled by 4 forward-mode tangents, solved by its Schur
-    complement: `solve_affine_arrow`)."""
-    return solve_affine_arrow(lambda x: _qdd_residual(x, args), dtype=args[2].dtype)
+    of `ARROW_ROWS` in closed form (`acceleration_system`: its entries, no (8, 8)
+    array), solved by its Schur complement (`solve_arrow_entries`).  An optimization
+    barrier keeps XLA from fusing the assembly into every operation of the solve (each
+    would recompute its terms)."""
+    M, r0 = acceleration_system(*args)
+    M, r0 = barrier((M, r0))
+    return solve_arrow_entries(M, -r0), M
 
 
 class FullModel(AbstractLongitudinalModel):

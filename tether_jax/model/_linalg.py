@@ -32,22 +32,35 @@ def lu_unrolled(M):
     """Doolittle LU factors of a small dense M (no pivoting; see `solve_unrolled`).
 
     Args:
-        M: the (n, n) matrix.
+        M: the (n, n) matrix, or its entries as n rows of n scalars (Python zeros in
+            them are structural: their eliminations are skipped).
 
     Returns:
         (L multipliers, U rows), nested lists of scalars.
     """
-    n = M.shape[0]
-    A = [[M[i, j] for j in range(n)] for i in range(n)]
-    Lf = [[None] * n for _ in range(n)]
+    if isinstance(M, list):  # entries (`model.mass_entries`): literal zeros are skipped
+        n = len(M)
+        A = [list(row) for row in M]
+    else:
+        n = M.shape[0]
+        A = [[M[i, j] for j in range(n)] for i in range(n)]
+    Lf = [[0.0] * n for _ in range(n)]
     for c in range(n):
         inv = 1.0 / A[c][c]
         for r in range(c + 1, n):
+            if _is_zero(A[r][c]):
+                continue
             f = A[r][c] * inv
             Lf[r][c] = f
             for j in range(c + 1, n):
-                A[r][j] = A[r][j] - f * A[c][j]
+                if not _is_zero(A[c][j]):
+                    A[r][j] = A[r][j] - f * A[c][j]
     return Lf, A
+
+
+def _is_zero(x) -> bool:
+    """A structural zero: a Python number 0 (not a traced value that may be 0)."""
+    return isinstance(x, int | float) and x == 0
 
 
 def lu_solve_unrolled(factors, b):
@@ -65,12 +78,14 @@ def lu_solve_unrolled(factors, b):
     x = [b[i] for i in range(n)]
     for c in range(n):
         for r in range(c + 1, n):
-            x[r] = x[r] - Lf[r][c] * x[c]
+            if not _is_zero(Lf[r][c]):
+                x[r] = x[r] - Lf[r][c] * x[c]
     out = [None] * n
     for r in reversed(range(n)):
         acc = x[r]
         for j in range(r + 1, n):
-            acc = acc - U[r][j] * out[j]
+            if not _is_zero(U[r][j]):
+                acc = acc - U[r][j] * out[j]
         out[r] = acc / U[r][r]
     return jnp.stack(out)
 
@@ -161,7 +176,21 @@ def solve_arrow(M, b):
     Returns:
         x, shape (8,).
     """
-    m = [[M[i, j] for j in range(8)] for i in range(8)]
+    return solve_arrow_entries([[M[i, j] for j in range(8)] for i in range(8)], b)
+
+
+def solve_arrow_entries(m, b):
+    """`solve_arrow` on the matrix's entries: m, 8 rows of 8 scalars (entries outside
+    `ARROW_ROWS` are not read), as `model.mass_entries` gives them (no (8, 8) array
+    between the assembly and the solve).
+
+    Args:
+        m: nested lists, m[i][j] = M[i, j].
+        b: the (8,) right-hand side.
+
+    Returns:
+        x, shape (8,).
+    """
     # longitudinal 2x2 block (rows/cols 6, 7), inverted explicitly (det bounded away from 0)
     det_c = m[6][6] * m[7][7] - m[6][7] * m[7][6]
     ic = ((m[7][7] / det_c, -m[6][7] / det_c), (-m[7][6] / det_c, m[6][6] / det_c))
@@ -191,6 +220,17 @@ def solve_arrow(M, b):
     x1 = (s00 * r1_ - s10 * r0_) / det_r
     rest = [tb[i] - ta[i] * x0 - tg[i] * x1 for i in range(2, 8)]
     return jnp.stack([x0, x1, *rest])
+
+
+def barrier(tree):
+    """`jax.lax.optimization_barrier` on the array leaves of `tree` (Python numbers, such
+    as the structural zeros of `mass_entries`, pass through)."""
+    leaves, treedef = jax.tree.flatten(tree)
+    where = [i for i, x in enumerate(leaves) if isinstance(x, jax.Array)]
+    held = jax.lax.optimization_barrier([leaves[i] for i in where])
+    for i, x in zip(where, held, strict=True):
+        leaves[i] = x
+    return jax.tree.unflatten(treedef, leaves)
 
 
 def solve_affine_arrow(affine_residual, dtype=jnp.float64):

@@ -57,7 +57,7 @@ class AbstractLongitudinalModel(eqx.Module):
             y: this model's state.
             sys: the `System`.
             implicit: differentiate the acceleration solve by the implicit function
-                theorem (True) or through the forward-mode assembly (False).
+                theorem (True) or through the assembly and the elimination (False).
 
         Returns:
             (dy/dtheta, T): the vector field and the thrusts (3,) [N].

@@ -45,12 +45,13 @@ import numpy as np
 
 from ._control import control_forces
 from ._environment import aerodynamic_forces
-from ._linalg import implicit_solution, lu_solve_unrolled, lu_unrolled, mass_and_bias
+from ._linalg import implicit_solution, lu_solve_unrolled, lu_unrolled
 from ._longitudinal import AbstractLongitudinalModel
 from ._state import C1, C2, IMPULSE, QD, Q, unpack
 from ._system import (
     Context,
     System,
+    acceleration_entries,
     acceleration_residual,
     apply_limit,
     context,
@@ -205,11 +206,15 @@ def _slaved_residual(z, args):
 def _slaved_solve(args):
     """(z, None): the residual is affine in q'' but bilinear in (C2, q''): one LU of its
     Jacobian at z = 0, then one simplified-Newton correction with the same factors.  The
-    Jacobian at the solution (for the implicit-function derivative) is left to forward
-    mode."""
+    Jacobian's q'' columns are the mass matrix's (`acceleration_entries`, closed form),
+    its C2 column one forward-mode tangent.  The Jacobian at the solution (for the
+    implicit-function derivative) is left to forward mode."""
+    sys, theta, q, qd, eta, ctx = args[:6]
     R = lambda z: _slaved_residual(z, args)  # noqa: E731
-    Jac, r0 = mass_and_bias(R, dtype=args[2].dtype)
-    lu = lu_unrolled(Jac)
+    zero = jnp.zeros_like(q)
+    r0, dr_dc2 = jax.jvp(R, (zero,), (zero.at[C2].set(1.0),))
+    M = acceleration_entries(sys, theta, q.at[C2].set(0.0), qd, eta, ctx)
+    lu = lu_unrolled([[*row[:C2], dr_dc2[i]] for i, row in enumerate(M)])
     z = lu_solve_unrolled(lu, -r0)
     z = z + lu_solve_unrolled(lu, -R(z))  # simplified-Newton correction (bilinear terms)
     return z, None

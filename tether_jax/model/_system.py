@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 
 from ._control import Control, nondimensional_thrusts
-from ._equations import kelvin_voigt_forces, residual
+from ._equations import kelvin_voigt_forces, mass_entries, residual
 from ._options import ModelOptions
 from ._params import NDGroups, Orbit, Params, force_scale, nd_groups, orbit_at
 from ._state import length
@@ -170,3 +170,68 @@ def acceleration_residual(sys: System, theta, q, qd, eta, ctx: Context, forces):
         return residual(qdd, eta_pp(qdd), q, qd, ctx.eta_p, ctx.nd, forces, sys.options)
 
     return r
+
+
+def acceleration_entries(sys: System, theta, q, qd, eta, ctx: Context):
+    """d residual / d q'' of A1-A8 at this state (the mass matrix M), in closed form.
+
+    `mass_entries`' M plus e g^T where the schedule's eta' depends on the rates (Eq. 17:
+    eta'' = eta''(q'' = 0) + g . q'', g = d eta' / d q'); g enters the alpha and gamma
+    columns only (the other rates do not enter any length law here: the tests compare
+    the whole matrix with forward-mode derivatives for every scenario), so M keeps its
+    arrow structure.  Without forward-mode tangents of the residual, which cost about
+    four residuals.
+
+    Args:
+        sys: the `System`.
+        theta: true anomaly [rad].
+        q: coordinates (8,).
+        qd: their rates (8,).
+        eta: ln(L / L_initial).
+        ctx: the `Context` at this state.
+
+    Returns:
+        M as 8 rows of 8 scalars (`solve_arrow_entries` reads them).
+    """
+    p = sys.params
+    g = jax.grad(lambda b: sys.schedule.eta_prime(p, theta, q, b, eta))(qd)
+    M, e = mass_entries(q, ctx.nd, sys.options)
+    return [[row[0] + e[i] * g[0], row[1] + e[i] * g[1], *row[2:]] for i, row in enumerate(M)]
+
+
+def acceleration_matrix(sys: System, theta, q, qd, eta, ctx: Context):
+    """`acceleration_entries` as an (8, 8) array.
+
+    Args:
+        sys: the `System`.
+        theta: true anomaly [rad].
+        q: coordinates (8,).
+        qd: their rates (8,).
+        eta: ln(L / L_initial).
+        ctx: the `Context` at this state.
+
+    Returns:
+        M, (8, 8).
+    """
+    M = acceleration_entries(sys, theta, q, qd, eta, ctx)
+    return jnp.stack([jnp.stack([jnp.asarray(x, q.dtype) for x in row]) for row in M])
+
+
+def acceleration_system(sys: System, theta, q, qd, eta, ctx: Context, forces):
+    """A1-A8 at this state as the affine system M q'' + r0 = 0.
+
+    Args:
+        sys: the `System`.
+        theta: true anomaly [rad].
+        q: coordinates (8,).
+        qd: their rates (8,).
+        eta: ln(L / L_initial).
+        ctx: the `Context` at this state.
+        forces: the generalized forces (8,), nondimensional.
+
+    Returns:
+        (M, r0): `acceleration_entries` (8 rows of 8 scalars) and the residual at
+        q'' = 0, (8,).
+    """
+    r0 = acceleration_residual(sys, theta, q, qd, eta, ctx, forces)(jnp.zeros_like(q))
+    return acceleration_entries(sys, theta, q, qd, eta, ctx), r0

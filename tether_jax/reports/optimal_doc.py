@@ -363,8 +363,12 @@ def render_benchmark(bench: dict) -> str:
 STATUS = """## What is not done yet (issue 15)
 
 - **Full retrievals** (100 km to 250 m) of Figs. 2 and 4: the studies above are windows.
-  One gradient of a full Fig. 4 retrieval costs ~30 s (benchmarks/results/gradients.json),
-  so the 200 iterations per run used here are ~1.7 h per run; Fig. 2 would need the
+  A first full Fig. 4 run (2026-12-24: the paper's start, 96 knots in time, 200
+  iterations in 417 s; not kept as a study) shows why: the paper's feedback thrust
+  history replayed open loop goes slack at ~11.5 km (without feedback the retrieval is
+  unstable at short lengths), and no iterate reached 250 m (the last went slack at
+  9.7 km). A bound over the whole retrieval needs a continuation in L_final or the
+  histories on top of feedback (`problem(..., feedback=True)`); Fig. 2 would need the
   quasi-static model (the full model takes 174 k steps).
 - **Convergence**: the spread between runs and between grids is the optimizer's, not the
   problem's: a finer grid represents a coarser grid's history to within its interpolation

@@ -250,8 +250,8 @@ slack in 20 % of the held-out runs with the paper's step at 20 km (the step exci
 longitudinal mode that the tuned, lower K_c no longer damps); training with the step
 removes that mismatch.
 
-The acceleration solve of A1-A8 (the mass matrix is assembled by forward-mode
-differentiation of the affine residual, then eliminated) is differentiated by the
+The acceleration solve of A1-A8 (the mass matrix in closed form, `model.mass_matrix`,
+then eliminated) is differentiated by the
 implicit function theorem (`dynamics.implicit_solution`, used by `system.vector_field`;
 `GradConfig.implicit_solve`): one JVP of
 the residual at the solution and one solve with the same matrix, instead of
