@@ -13,8 +13,8 @@ first on the path) and once with this checkout's, in that order, alternating whi
 first from round to round.  The script's stdout of every run is kept; lines that look
 like a result row ("batch ... ns/member", "[k/n] case: {json}") are printed as they
 come.  Writes benchmarks/results/ab_<script>.json: the revisions, the machine, and each
-run's stdout.  The script's own result file is written by each run in turn, so after
-this it holds the last run's (this checkout's) figures.
+run's stdout.  The script's own result files, which each run rewrites, are put back as
+they were (the A/B's record is its own file).
 """
 
 from __future__ import annotations
@@ -82,6 +82,8 @@ def main(argv=None) -> int:
     head_rev = _git("rev-parse", "HEAD")
     dirty = bool(_git("status", "--porcelain", "--untracked-files=no", "tether_jax"))
     runs = []
+    results = ROOT / "benchmarks" / "results"
+    kept = {p: p.read_bytes() for p in results.glob("*") if p.is_file()}
     with tempfile.TemporaryDirectory() as tmp:
         base_tree = Path(tmp) / "base"
         _git("worktree", "add", "--detach", str(base_tree), base_rev)
@@ -98,6 +100,11 @@ def main(argv=None) -> int:
                             print(f"round {r + 1} {label}: {line}", flush=True)
         finally:
             _git("worktree", "remove", "--force", str(base_tree))
+            for p in results.glob("*"):  # the runs' own result files: as they were
+                if p in kept:
+                    p.write_bytes(kept[p])
+                elif p.is_file():
+                    p.unlink()
     path = write_result(
         f"ab_{script.stem}",
         {
