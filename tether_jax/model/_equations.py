@@ -4,7 +4,7 @@ Generalized coordinates (paper's order):
     q = (alpha, gamma, A1, A2, B1, B2, C1, C2)
 with primes denoting d/dtheta (theta = true anomaly).  The eight equations are
 linear in q'' (and in eta''); `residual` evaluates LHS - RHS for given q'' and eta'',
-`mass_matrix` gives the coefficients of q'' and eta'' in closed form (the arrow
+`mass_entries` gives the coefficients of q'' and eta'' in closed form (the arrow
 structure of `_linalg.ARROW_ROWS`), and `solve_accelerations` solves the affine system
 by its Schur complement.
 
