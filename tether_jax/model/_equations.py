@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._linalg import solve_arrow_entries
+from ._linalg import solve_arrow_entries, stack_entries
 from ._options import ModelOptions
 from ._params import K_CONST, NDGroups
 from ._state import A1, A2, B1, B2, C1, C2
@@ -274,9 +274,7 @@ def mass_matrix(q, nd: NDGroups, opt: ModelOptions):
         (M, e): d residual / d q'' (8, 8) and d residual / d eta'' (8,).
     """
     M, e = mass_entries(q, nd, opt)
-    return jnp.stack([jnp.stack([jnp.asarray(x) for x in row]) for row in M]), jnp.stack(
-        [jnp.asarray(x) for x in e]
-    )
+    return stack_entries(M, q.dtype), stack_entries(e, q.dtype)
 
 
 def solve_accelerations(q, qd, eta_p, nd: NDGroups, forces, opt: ModelOptions, eta_pp=0.0):

@@ -222,6 +222,14 @@ def solve_arrow_entries(m, b):
     return jnp.stack([x0, x1, *rest])
 
 
+def stack_entries(m, dtype):
+    """The array of entries given as nested lists of scalars (Python numbers included):
+    (8, 8) for a matrix's rows (`model.mass_entries`), (8,) for a flat list."""
+    if isinstance(m[0], list):
+        return jnp.stack([stack_entries(row, dtype) for row in m])
+    return jnp.stack([jnp.asarray(x, dtype) for x in m])
+
+
 def barrier(tree):
     """`jax.lax.optimization_barrier` on the array leaves of `tree` (Python numbers, such
     as the structural zeros of `mass_entries`, pass through)."""

@@ -15,6 +15,7 @@ import jax.numpy as jnp
 
 from ._control import Control, nondimensional_thrusts
 from ._equations import kelvin_voigt_forces, mass_entries, residual
+from ._linalg import stack_entries
 from ._options import ModelOptions
 from ._params import NDGroups, Orbit, Params, force_scale, nd_groups, orbit_at
 from ._state import length
@@ -213,8 +214,7 @@ def acceleration_matrix(sys: System, theta, q, qd, eta, ctx: Context):
     Returns:
         M, (8, 8).
     """
-    M = acceleration_entries(sys, theta, q, qd, eta, ctx)
-    return jnp.stack([jnp.stack([jnp.asarray(x, q.dtype) for x in row]) for row in M])
+    return stack_entries(acceleration_entries(sys, theta, q, qd, eta, ctx), q.dtype)
 
 
 def acceleration_system(sys: System, theta, q, qd, eta, ctx: Context, forces):
