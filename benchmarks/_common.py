@@ -13,6 +13,14 @@ from importlib import metadata
 from pathlib import Path
 
 RESULTS = Path(__file__).resolve().parent / "results"
+# prepended to a benchmark's child-process code: with AB_TREE set (benchmarks/ab_revision.py),
+# that revision's tether_jax is imported instead of this checkout's editable install
+AB_IMPORT = """
+import os as _os, sys as _sys
+if _os.environ.get("AB_TREE"):
+    _sys.meta_path = [f for f in _sys.meta_path if "editable" not in (type(f).__module__ or "")]
+    _sys.path.insert(0, _os.environ["AB_TREE"])
+"""
 PACKAGES = ("jax", "jaxlib", "diffrax", "equinox", "optimistix", "lineax", "optax", "numpy")
 
 

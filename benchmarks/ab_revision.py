@@ -27,15 +27,15 @@ import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import machine_info, write_result  # noqa: E402
+from _common import AB_IMPORT, machine_info, write_result  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 
-PROLOGUE = """
+PROLOGUE = (
+    AB_IMPORT
+    + """
 import os, runpy, sys
 tree = os.environ["AB_TREE"]
-sys.meta_path = [f for f in sys.meta_path if "editable" not in (type(f).__module__ or "")]
-sys.path.insert(0, tree)
 import tether_jax
 assert tether_jax.__file__.startswith(tree), tether_jax.__file__
 script = sys.argv[1]
@@ -43,6 +43,7 @@ sys.argv = sys.argv[1:]
 sys.path.insert(1, os.path.dirname(script))
 runpy.run_path(script, run_name="__main__")
 """
+)
 
 
 def _git(*args) -> str:

@@ -32,7 +32,7 @@ import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import machine_info, write_result  # noqa: E402
+from _common import AB_IMPORT, machine_info, write_result  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 # case -> (spec, what it is)
@@ -41,12 +41,11 @@ CASES = {
     "fig4-qs": ("examples/sweeps/fig4-dispersions-fast.toml", "quasi-static C2, rtol 1e-5"),
 }
 
-ONE = """
-import json, os, sys, time
+ONE = (
+    AB_IMPORT
+    + """
+import json, sys, time
 t_start = time.perf_counter()
-if os.environ.get("AB_TREE"):  # benchmarks/ab_revision.py: that revision's package
-    sys.meta_path = [f for f in sys.meta_path if "editable" not in (type(f).__module__ or "")]
-    sys.path.insert(0, os.environ["AB_TREE"])
 from tether_jax.cli._args import default_cpu_devices, set_cpu_devices
 from tether_jax.cli._sweep import spec_chunk
 spec_path, out = sys.argv[1], sys.argv[2]
@@ -76,6 +75,7 @@ print(json.dumps({
     "big_compiles_s": sorted(big, reverse=True),
 }))
 """
+)
 
 
 def cold_chunk(spec: str) -> dict:
